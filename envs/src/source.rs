@@ -1,0 +1,41 @@
+//! Behaviour sources: who speaks and acts while an episode is collected.
+
+use offcomm_wire::EnvSpec;
+
+use crate::{EnvConfig, EnvError, Protocol, RandomSource, RoomExpert};
+
+/// A behaviour source: a policy and a communication protocol for all n agents.
+///
+/// Decentralised by contract: agent i's messages depend only on its observation and memory,
+/// its action only on its observation, the messages it received and its memory. A source never
+/// sees the environment's hidden state.
+pub trait Source: Send {
+    /// The label stored with every episode (`expert1`, `expert2`, `random`, ...).
+    fn name(&self) -> &str;
+    /// Starts an episode: clears memory and reseeds any randomness from `seed`.
+    fn begin(&mut self, spec: &EnvSpec, seed: u64);
+    /// Fills `sent` (`n * n * comm_dim`, `m[i][j]` at `(i * n + j) * comm_dim`) from the
+    /// observations `obs` (`n * obs_dim`).
+    fn communicate(&mut self, obs: &[f32], sent: &mut [f32]);
+    /// Fills one action per agent, each available in `avail` (`n * n_actions`). `received` has
+    /// the layout of `sent`: agent j's inbox is the entries `m[i][j]` for every i.
+    fn act(&mut self, obs: &[f32], received: &[f32], avail: &[u8], actions: &mut [u16]);
+}
+
+/// Every name [`make_source`] knows.
+pub const SOURCE_NAMES: [&str; 3] = ["expert1", "expert2", "random"];
+
+/// The source called `name` for the environment `env`.
+///
+/// A `learned` source (the learner's communication and policy networks, loaded from published
+/// weights) will be a new name here; it belongs in the crate that links tch, so it will plug in
+/// as another `impl Source` passed to [`crate::run_episode`] rather than be built by this
+/// function.
+pub fn make_source(name: &str, env: &EnvConfig) -> Result<Box<dyn Source>, EnvError> {
+    match (name, env) {
+        ("expert1", EnvConfig::Room(cfg)) => Ok(Box::new(RoomExpert::new(cfg.layout()?, Protocol::One))),
+        ("expert2", EnvConfig::Room(cfg)) => Ok(Box::new(RoomExpert::new(cfg.layout()?, Protocol::Two))),
+        ("random", _) => Ok(Box::new(RandomSource::new())),
+        _ => Err(EnvError::UnknownSource { name: name.to_string(), valid: SOURCE_NAMES.to_vec() }),
+    }
+}

@@ -1,0 +1,130 @@
+//! Behaviour sources: the expert's protocols and success, the random source, names.
+
+use offcomm_envs::{
+    make_source, run_episode, Env, EnvConfig, EnvError, Protocol, RoomConfig, RoomExpert, Source,
+    SOURCE_NAMES,
+};
+
+use crate::room;
+
+/// In a 4x3 room with goals at `goals` and agents at `agents`, the expert with `protocol` sends
+/// exactly the messages `expected` (sender, receiver, first entry); every other entry is zero.
+#[track_caller]
+fn check_messages(
+    protocol: Protocol,
+    goals: &[usize],
+    agents: &[(usize, usize)],
+    expected: &[(usize, usize, f32)],
+) {
+    let n = goals.len();
+    let mut env = room(n as u32, 4, 3);
+    env.reset_to(goals, agents);
+    let spec = env.spec();
+    let c = spec.comm_dim as usize;
+    let mut expert = RoomExpert::new(env.layout(), protocol);
+    expert.begin(&spec, 0);
+    let mut obs = vec![0.0; n * spec.obs_dim as usize];
+    env.obs(&mut obs);
+    let mut sent = vec![f32::NAN; n * n * c];
+    expert.communicate(&obs, &mut sent);
+    let mut want = vec![0.0; n * n * c];
+    for &(i, j, v) in expected {
+        want[(i * n + j) * c] = v;
+    }
+    assert_eq!(sent, want, "{protocol:?}, goals {goals:?}, agents {agents:?}");
+}
+
+#[test]
+fn expert_message_rules() {
+    use Protocol::{One, Two};
+    // agent 0 under goal 1 (column 2), agent 1 under goal 0 (column 0)
+    check_messages(One, &[0, 2], &[(2, 1), (0, 1)], &[(0, 1, 30.0), (1, 0, 10.0)]);
+    check_messages(Two, &[0, 2], &[(2, 1), (0, 1)], &[(0, 1, -30.0), (1, 0, -10.0)]);
+    // seeing from the goal row itself
+    check_messages(One, &[3, 1], &[(1, 2), (3, 2)], &[(0, 1, 20.0), (1, 0, 40.0)]);
+    // seeing one's own goal sends nothing
+    check_messages(One, &[0, 2], &[(0, 1), (2, 2)], &[]);
+    // nothing seen from the bottom row or under an empty column
+    check_messages(One, &[0, 2], &[(2, 0), (1, 1)], &[]);
+    check_messages(Two, &[0, 2, 3], &[(2, 1), (3, 1), (1, 1)], &[(0, 1, -30.0), (1, 2, -40.0)]);
+    // two agents see the same goal: both tell its owner
+    check_messages(One, &[0, 3, 1], &[(3, 1), (0, 0), (3, 2)], &[(0, 1, 40.0), (2, 1, 40.0)]);
+}
+
+fn room_config(agents: u32, width: u32, height: u32, episode_limit: u32) -> EnvConfig {
+    EnvConfig::Room(RoomConfig { agents, width: Some(width), height, episode_limit, ..RoomConfig::default() })
+}
+
+/// Mean return of `source` over `seeds`, and the smallest.
+fn returns(cfg: &EnvConfig, source: &str, seeds: std::ops::Range<u64>) -> (f32, f32) {
+    let mut env = cfg.build().unwrap();
+    let mut source = make_source(source, cfg).unwrap();
+    let rets: Vec<f32> = seeds.map(|s| run_episode(&mut *env, &mut *source, s, 0, s).ret()).collect();
+    let mean = rets.iter().sum::<f32>() / rets.len() as f32;
+    (mean, rets.iter().copied().fold(f32::INFINITY, f32::min))
+}
+
+#[test]
+fn expert_reaches_every_goal_with_the_defaults() {
+    let cfg = EnvConfig::Room(RoomConfig::default());
+    let mut env = cfg.build().unwrap();
+    for name in ["expert1", "expert2"] {
+        let mut source = make_source(name, &cfg).unwrap();
+        for seed in 0..1000 {
+            let ep = run_episode(&mut *env, &mut *source, seed, 0, seed);
+            assert_eq!(ep.ret(), 8.0, "{name}, seed {seed}");
+            assert_eq!(ep.terminated.last(), Some(&1), "{name}, seed {seed}");
+        }
+    }
+}
+
+/// The expert's return is exactly n on every seed of a room.
+#[track_caller]
+fn check_expert_solves(agents: u32, width: u32, height: u32, limit: u32) {
+    let cfg = room_config(agents, width, height, limit);
+    for name in ["expert1", "expert2"] {
+        let (_, min) = returns(&cfg, name, 0..300);
+        assert_eq!(min, agents as f32, "{name} on n={agents} {width}x{height} limit {limit}");
+    }
+}
+
+#[test]
+fn expert_solves_other_rooms() {
+    check_expert_solves(8, 8, 3, 20);
+    check_expert_solves(4, 4, 10, 20);
+    check_expert_solves(1, 1, 3, 5);
+    check_expert_solves(16, 16, 4, 40);
+    // W > n: the top-row search finds goals in unclimbed columns given time
+    check_expert_solves(3, 12, 4, 4 + 2 * 12);
+    check_expert_solves(1, 9, 3, 3 + 2 * 9);
+    check_expert_solves(6, 10, 5, 5 + 2 * 10);
+}
+
+#[test]
+fn expert_with_w_over_n_needs_the_search() {
+    // n = 2 agents in 16 columns: mostly their goals are in columns nobody climbs, and the
+    // default limit is too short for the longest searches, so some returns fall short.
+    let (mean, min) = returns(&room_config(2, 16, 4, 20), "expert1", 0..300);
+    assert!(min < 2.0 && mean > 1.0, "mean {mean}, min {min}");
+}
+
+#[test]
+fn random_source_is_far_below_the_expert() {
+    let (mean, _) = returns(&EnvConfig::Room(RoomConfig::default()), "random", 0..500);
+    assert!(mean < 8.0 / 4.0, "random mean return {mean}");
+}
+
+#[test]
+fn unknown_source_lists_the_valid_names() {
+    let err = make_source("expert3", &EnvConfig::Room(RoomConfig::default())).err().unwrap();
+    assert_eq!(err, EnvError::UnknownSource { name: "expert3".into(), valid: SOURCE_NAMES.to_vec() });
+    assert_eq!(err.to_string(), "unknown source `expert3`: the valid names are expert1, expert2, random");
+}
+
+#[test]
+fn source_labels() {
+    let cfg = EnvConfig::Room(RoomConfig::default());
+    for name in SOURCE_NAMES {
+        assert_eq!(make_source(name, &cfg).unwrap().name(), name);
+    }
+}
