@@ -1,0 +1,242 @@
+//! The dataset server process: receives episodes, validates them, stores them durably and
+//! acknowledges each one only once it is on disk (group commit: one sync for every episode that
+//! arrived together), answers status requests, and stops on a `Stop` or SIGTERM.
+//!
+//! One thread owns the store and the episode and ack endpoints; a second answers status
+//! requests from a snapshot that the first refreshes after every commit. Bad bytes are counted
+//! under a reason and acknowledged as rejected where the sender is known; they never stop the
+//! server.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use offcomm_settings::{topics, Config};
+use offcomm_transport::{Publisher, Transport};
+use offcomm_wire::{
+    Ack, AckStatus, Control, EnvSpec, Episode, Message, ServerStatus, SourceCount, WireError,
+};
+
+use crate::store::{Appended, Store, StoreOptions};
+
+/// Most episodes that share one sync.
+const GROUP: usize = 256;
+const WAIT: Duration = Duration::from_millis(100);
+
+/// What a server run did.
+#[derive(Debug, Clone)]
+pub struct ServerSummary {
+    pub status: ServerStatus,
+}
+
+impl std::fmt::Display for ServerSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = &self.status;
+        let rejected: u64 = s.rejected.iter().map(|(_, n)| n).sum();
+        write!(f, "{} episodes stored, {} duplicates dropped, {rejected} rejected", s.episodes, s.duplicates)
+    }
+}
+
+/// The short reason under which a refused episode is counted.
+pub fn reason(e: &WireError) -> &'static str {
+    match e {
+        WireError::Truncated { .. } => "truncated",
+        WireError::BadMagic { .. } | WireError::WrongKind { .. } => "not an episode",
+        WireError::Version { .. } => "wire version",
+        WireError::TooLarge { .. } => "oversized",
+        WireError::Header(_) => "bad header",
+        WireError::Shape { .. } | WireError::Trailing { .. } => "bad shape",
+        WireError::NonFinite { .. } => "non-finite value",
+        WireError::OutOfRange { .. } => "out of range",
+    }
+}
+
+/// The server's running state; one thread owns it.
+struct State {
+    store: Store,
+    spec: EnvSpec,
+    sources: Vec<String>,
+    target: u64,
+    max_bytes: usize,
+    duplicates: u64,
+    rejected: BTreeMap<String, u64>,
+    /// Acks waiting for the next sync.
+    pending: Vec<Ack>,
+}
+
+impl State {
+    /// Validates and appends one frame; queues its ack.
+    fn ingest(&mut self, frame: &[u8]) {
+        if frame.len() > self.max_bytes {
+            self.reject(
+                None,
+                "oversized",
+                format!("{} bytes over the limit of {}", frame.len(), self.max_bytes),
+            );
+            return;
+        }
+        let meta = match Episode::check_frame(frame) {
+            Ok(m) => m,
+            Err(e) => {
+                self.reject(None, reason(&e), e.to_string());
+                return;
+            }
+        };
+        let who = Some((meta.actor_id, meta.seq));
+        if meta.spec != self.spec {
+            let why = format!("environment spec {:?} differs from the dataset's {:?}", meta.spec, self.spec);
+            self.reject(who, "spec mismatch", why);
+            return;
+        }
+        if !self.sources.contains(&meta.source) {
+            let why = format!("source `{}` is not one of {:?}", meta.source, self.sources);
+            self.reject(who, "unknown source", why);
+            return;
+        }
+        let status = if self.store.contains(meta.actor_id, meta.seq) {
+            self.duplicates += 1;
+            AckStatus::Duplicate
+        } else if self.store.len() as u64 >= self.target {
+            AckStatus::Full
+        } else {
+            match self.store.append(frame, &meta) {
+                Ok(Appended::Stored) => AckStatus::Stored,
+                Ok(Appended::Duplicate) => {
+                    self.duplicates += 1;
+                    AckStatus::Duplicate
+                }
+                Err(e) => {
+                    // Not stored, not acknowledged: the actor resends it.
+                    eprintln!(
+                        "dataset server: cannot store episode {} of actor {}: {e}",
+                        meta.seq, meta.actor_id
+                    );
+                    return;
+                }
+            }
+        };
+        self.pending.push(Ack { actor_id: meta.actor_id, seq: meta.seq, status });
+    }
+
+    fn reject(&mut self, who: Option<(u32, u64)>, key: &str, why: String) {
+        *self.rejected.entry(key.to_string()).or_default() += 1;
+        match who {
+            Some((actor_id, seq)) => {
+                eprintln!("dataset server: rejected episode {seq} of actor {actor_id}: {why}");
+                self.pending.push(Ack {
+                    actor_id,
+                    seq,
+                    status: AckStatus::Rejected(format!("{key}: {why}")),
+                });
+            }
+            None => eprintln!("dataset server: rejected a frame: {why}"),
+        }
+    }
+
+    fn status(&self) -> ServerStatus {
+        ServerStatus {
+            episodes: self.store.len() as u64,
+            target: self.target,
+            sources: self
+                .store
+                .sources()
+                .map(|s| SourceCount {
+                    mean_return: s.mean_return(),
+                    source: s.name.to_string(),
+                    episodes: s.episodes,
+                })
+                .collect(),
+            duplicates: self.duplicates,
+            rejected: self.rejected.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+        }
+    }
+}
+
+/// Runs the dataset server of `cfg` until a `Stop` on the control topic or `stop` (SIGTERM).
+pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
+    let spec = cfg.env.build()?.spec();
+    let dir = &cfg.dataset.dir;
+    let (store, recovery) = Store::open(
+        dir,
+        StoreOptions {
+            spec: spec.clone(),
+            segment_bytes: cfg.dataset.segment_bytes,
+            manifest_interval: Duration::from_secs(1),
+        },
+    )
+    .with_context(|| format!("opening the dataset in {}", dir.display()))?;
+    if !recovery.is_clean() {
+        eprintln!("dataset server: recovered {}: {recovery}", dir.display());
+    }
+    let mut state = State {
+        store,
+        spec,
+        sources: cfg.collect.sources.clone(),
+        target: cfg.collect.episodes,
+        max_bytes: cfg.dataset.max_episode_bytes,
+        duplicates: 0,
+        rejected: BTreeMap::new(),
+        pending: Vec::new(),
+    };
+
+    let transport = Transport::new(cfg.transport.clone());
+    let in_flight = cfg.actors.in_flight;
+    let mut episodes = transport.subscriber(topics::EPISODES, topics::episode_opts(in_flight))?;
+    let mut control = transport.subscriber(topics::CONTROL, topics::control_opts())?;
+    let mut acks: HashMap<u32, Box<dyn Publisher>> = HashMap::new();
+
+    let snapshot = Arc::new(Mutex::new(state.status()));
+    let done = Arc::new(AtomicBool::new(false));
+    let status_thread = {
+        let (snapshot, done, transport) = (snapshot.clone(), done.clone(), transport.clone());
+        std::thread::Builder::new()
+            .name("status".into())
+            .spawn(move || serve_status(&transport, &snapshot, &done))?
+    };
+
+    let result = (|| -> Result<()> {
+        loop {
+            let mut timeout = WAIT;
+            while state.pending.len() < GROUP && episodes.recv(timeout, &mut |frame| state.ingest(frame))? {
+                timeout = Duration::ZERO;
+            }
+            if !state.pending.is_empty() {
+                state.store.sync().context("syncing the dataset")?;
+                for ack in state.pending.drain(..) {
+                    let publisher = match acks.entry(ack.actor_id) {
+                        std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
+                        std::collections::hash_map::Entry::Vacant(v) => v.insert(
+                            transport.publisher(&topics::acks(ack.actor_id), topics::ack_opts(in_flight))?,
+                        ),
+                    };
+                    publisher.send(&ack.encode())?;
+                }
+                *snapshot.lock().unwrap() = state.status();
+            }
+            let mut stop_msg = false;
+            while control
+                .recv(Duration::ZERO, &mut |b| stop_msg |= Control::decode(b) == Ok(Control::Stop))?
+            {
+            }
+            if stop_msg || stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+        }
+    })();
+    done.store(true, Ordering::SeqCst);
+    let synced = state.store.sync().context("syncing the dataset on the way out");
+    let _ = status_thread.join();
+    result?;
+    synced?;
+    Ok(ServerSummary { status: state.status() })
+}
+
+fn serve_status(transport: &Transport, snapshot: &Mutex<ServerStatus>, done: &AtomicBool) -> Result<()> {
+    let mut server = transport.server(topics::STATUS, 1 << 20)?;
+    while !done.load(Ordering::SeqCst) {
+        server.serve(WAIT, &mut |_req| snapshot.lock().unwrap().encode())?;
+    }
+    Ok(())
+}
