@@ -34,7 +34,7 @@ pub struct EnvSpec {
 }
 
 impl EnvSpec {
-    fn check(&self) -> Result<(), WireError> {
+    pub(crate) fn check(&self) -> Result<(), WireError> {
         let bad = |why: String| Err(WireError::Header(why));
         if self.name.is_empty() || self.name.len() > MAX_NAME {
             return bad(format!("environment name of {} bytes", self.name.len()));
@@ -324,7 +324,7 @@ fn check_terminal(terminated: &[u8]) -> Result<(), WireError> {
 
 /// Index of the first non-finite value. Checks in blocks without an early exit inside a block so
 /// the loop vectorises; this runs at memory speed on large episodes.
-fn finite(field: &'static str, xs: &[f32]) -> Result<(), WireError> {
+pub(crate) fn finite(field: &'static str, xs: &[f32]) -> Result<(), WireError> {
     const BLOCK: usize = 1024;
     for (b, block) in xs.chunks(BLOCK).enumerate() {
         if !block.iter().fold(true, |ok, x| ok & x.is_finite()) {
@@ -335,18 +335,21 @@ fn finite(field: &'static str, xs: &[f32]) -> Result<(), WireError> {
     Ok(())
 }
 
-fn flags(field: &'static str, xs: &[u8]) -> Result<(), WireError> {
+pub(crate) fn flags(field: &'static str, xs: &[u8]) -> Result<(), WireError> {
     match xs.iter().position(|&x| x > 1) {
         None => Ok(()),
         Some(index) => Err(WireError::OutOfRange { field, index, why: format!("flag {}", xs[index]) }),
     }
 }
 
-struct Cursor<'a> {
+pub(crate) struct Cursor<'a> {
     bytes: &'a [u8],
 }
 
 impl<'a> Cursor<'a> {
+    pub(crate) fn new(bytes: &'a [u8]) -> Cursor<'a> {
+        Cursor { bytes }
+    }
     fn take(&mut self, n: usize) -> &'a [u8] {
         let (head, rest) = self.bytes.split_at(n);
         self.bytes = rest;
@@ -356,17 +359,17 @@ impl<'a> Cursor<'a> {
     fn f32_view(&mut self, n: usize) -> &'a [f32] {
         bytemuck::cast_slice(self.take(4 * n))
     }
-    fn f32s(&mut self, n: usize) -> Vec<f32> {
+    pub(crate) fn f32s(&mut self, n: usize) -> Vec<f32> {
         let mut v = vec![0f32; n];
         bytemuck::cast_slice_mut::<f32, u8>(&mut v).copy_from_slice(self.take(4 * n));
         v
     }
-    fn u16s(&mut self, n: usize) -> Vec<u16> {
+    pub(crate) fn u16s(&mut self, n: usize) -> Vec<u16> {
         let mut v = vec![0u16; n];
         bytemuck::cast_slice_mut::<u16, u8>(&mut v).copy_from_slice(self.take(2 * n));
         v
     }
-    fn u8s(&mut self, n: usize) -> Vec<u8> {
+    pub(crate) fn u8s(&mut self, n: usize) -> Vec<u8> {
         self.take(n).to_vec()
     }
 }

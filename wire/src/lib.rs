@@ -9,9 +9,11 @@
 //! Decoding never trusts its input: every length is checked against the header and the
 //! environment spec, sizes are capped, and non-finite floats are rejected with a typed error.
 
+mod batch;
 mod episode;
 mod messages;
 
+pub use batch::{Batch, BatchRequest, SourceWeights};
 pub use episode::{EnvSpec, Episode, EpisodeBuilder, FrameMeta, Step};
 pub use messages::{Ack, AckStatus, Control, EvalResult, ServerStatus, SourceCount, StatusRequest};
 

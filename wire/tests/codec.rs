@@ -187,3 +187,25 @@ fn small_messages_round_trip_and_refuse_other_kinds() {
     assert!(matches!(Control::decode(&ack.encode()), Err(WireError::WrongKind { .. })));
     assert!(matches!(Ack::decode(&episode(1).encode()), Err(WireError::WrongKind { .. })));
 }
+
+#[test]
+fn batches_pad_to_the_longest_episode_and_round_trip() {
+    use offcomm_wire::Batch;
+    let (short, long) = (episode(2), episode(5));
+    let b = Batch::from_episodes(&spec(), vec!["expert1".into(), "expert2".into()], &[(0, &short), (1, &long)])
+        .unwrap();
+    assert_eq!((b.batch_size, b.max_steps), (2, 5));
+    assert_eq!(b.filled, [1, 1, 0, 0, 0, 1, 1, 1, 1, 1]);
+    // The short episode's padded observation rows are zero, its padded avail rows all ones.
+    let obs_row = 2 * 3;
+    assert!(b.obs[3 * obs_row..6 * obs_row].iter().all(|&x| x == 0.0));
+    assert_eq!(&b.obs[..3 * obs_row], &short.obs[..]);
+    assert!(b.avail.iter().all(|&a| a == 1));
+    assert_eq!(&b.reward[5..], &long.reward[..]);
+    assert_eq!(Batch::decode(&b.encode()).unwrap(), b);
+    let bytes = b.encode();
+    assert!(matches!(Batch::decode(&bytes[..bytes.len() - 1]), Err(WireError::Truncated { .. })));
+    let mut bad = b.clone();
+    bad.source[1] = 2;
+    assert!(matches!(Batch::decode(&bad.encode()), Err(WireError::OutOfRange { field: "source", .. })));
+}
