@@ -1,0 +1,611 @@
+//! iceoryx2: zero-copy shared memory between the processes of one machine, no daemon.
+//!
+//! Names: a topic `t` of namespace `ns` is the publish-subscribe service `ns/t`, paired with
+//! three event services: `ns/t/ev` (publishers notify after each send; subscribers wait on
+//! it), `ns/t/pubs` (a new publisher says hello) and `ns/t/join` (a subscriber says hello when
+//! it opens and when it has connected to a new publisher). A request-reply service `s` is
+//! iceoryx2's own request-response service `ns/s` (one client request at a time, the reply
+//! routed to the asking client by iceoryx2, a timed-out request dropped so the server skips
+//! it), paired with `ns/s/req` (clients notify after a request) and `ns/s/rep` (servers notify
+//! after a reply, and once when they start, which wakes clients waiting for a server).
+//!
+//! Connections: a connection carries frames only once both ports have taken their side, and
+//! each side does so only inside its own port's calls. A subscriber that was there first takes
+//! its side when it next looks, and until then a `RetryUntilDelivered` publisher drops (without
+//! error) every frame beyond the subscriber's buffer. So every subscriber keeps a small thread
+//! that waits on `pubs`, connects at once and answers on `join`; a new publisher waits up to
+//! [`ATTACH_WAIT`] for that answer, and `wait_for_subscriber` waits for it too.
+//!
+//! Delivery:
+//! - `Queue { depth }`: every subscriber buffers `depth` frames per publisher, history 0, no safe
+//!   overflow. A publisher facing a full subscriber retries until there is room (iceoryx2's
+//!   `RetryUntilDelivered`), for at most [`SEND_BLOCK_LIMIT`] per subscriber; only then does that
+//!   one subscriber miss the frame (a dead subscriber not yet cleaned up must not block its
+//!   publishers forever; the actors resend what is not acknowledged). Nothing is dropped
+//!   silently otherwise.
+//! - `Latest`: buffer 1, history 1, safe overflow: a slow subscriber sees the newest frame, a
+//!   late one gets the last frame sent. iceoryx2 hands history to a new subscriber only inside
+//!   the *publisher's* `update_connections`, so an idle publisher would never serve a late
+//!   joiner: each `Latest` publisher keeps a helper thread that waits on `ns/t/join` and then
+//!   updates the connections and notifies `ns/t/ev`. These helper threads (and the
+//!   subscribers' attach threads) are why the ports are of the thread-safe service flavour
+//!   (`ipc_threadsafe`, a mutex per port).
+//!
+//! Waits: receive first; if nothing is there, `Listener::timed_wait` on the event service (it
+//! drains every pending notification) for what is left of the timeout, and try again. A
+//! notification sent between the failed receive and the wait stays pending, so none is lost.
+//! Notifications coalesce: a busy subscriber costs its publishers no syscall.
+//!
+//! Memory: a publisher's segment holds `max_subscribers * (buffer + 1) + history + 1` samples
+//! of the largest frame so far (PowerOfTwo growth: a 1 MiB frame takes a 2 MiB sample, header
+//! included). The pages are sparse: only the samples in flight are ever touched (the pool hands
+//! out the most recently freed sample first).
+//!
+//! Logging: iceoryx2's own log level is set to Error once per process (`IOX2_LOG_LEVEL`
+//! overrides it). Nodes are made with signal handling disabled: iceoryx2 never installs
+//! handlers for SIGINT/SIGTERM on our behalf.
+
+use std::mem::MaybeUninit;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, Once};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, LoanError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+
+use crate::{Delivery, Result, TopicOpts, TransportConfig, TransportError, TransportKind, SEND_BLOCK_LIMIT};
+
+type Svc = ipc_threadsafe::Service;
+type PubSub = publish_subscribe::PortFactory<Svc, [u8], ()>;
+type RequestResponse = request_response::PortFactory<Svc, [u8], (), [u8], ()>;
+type Events = event::PortFactory<Svc>;
+type PubPort = iceoryx2::port::publisher::Publisher<Svc, [u8], ()>;
+type SubPort = iceoryx2::port::subscriber::Subscriber<Svc, [u8], ()>;
+type ServerPort = iceoryx2::port::server::Server<Svc, [u8], (), [u8], ()>;
+type ClientPort = iceoryx2::port::client::Client<Svc, [u8], (), [u8], ()>;
+
+/// Many actors publish to one `episodes` topic.
+const MAX_PUBLISHERS: usize = 64;
+/// Queue topics have few readers (the dataset server, one actor's acks, the launcher).
+const MAX_QUEUE_SUBSCRIBERS: usize = 8;
+/// Latest topics (weights, control) are read by every actor; their buffers are 1 deep.
+const MAX_LATEST_SUBSCRIBERS: usize = 128;
+const MAX_CLIENTS: usize = 64;
+const MAX_SERVERS: usize = 4;
+const MAX_NODES: usize = 256;
+/// Notifiers and listeners per event service (publishers + subscribers, twice for `join`).
+const MAX_EVENT_PORTS: usize = 512;
+/// How long a new publisher waits for the subscribers already there to connect to it (only a
+/// dead subscriber, not yet cleaned up, takes that long).
+const ATTACH_WAIT: Duration = Duration::from_secs(1);
+/// How often `open_or_create` is retried while another process creates or removes the service.
+const FLUX_RETRIES: usize = 100;
+
+const KIND: TransportKind = TransportKind::Iceoryx2;
+
+fn open_err(topic: &str, why: impl std::fmt::Debug) -> TransportError {
+    TransportError::Open { kind: KIND, topic: topic.to_owned(), why: format!("{why:?}") }
+}
+
+fn send_err(topic: &str, why: impl std::fmt::Debug) -> TransportError {
+    TransportError::Send { kind: KIND, topic: topic.to_owned(), why: format!("{why:?}") }
+}
+
+fn recv_err(topic: &str, why: impl std::fmt::Debug) -> TransportError {
+    TransportError::Receive { kind: KIND, topic: topic.to_owned(), why: format!("{why:?}") }
+}
+
+fn loan_err(topic: &str, len: usize, max: usize, e: LoanError) -> TransportError {
+    match e {
+        LoanError::ExceedsMaxLoanSize => TransportError::TooLarge { topic: topic.to_owned(), len, max },
+        e => send_err(topic, e),
+    }
+}
+
+/// Once per process: iceoryx2 logs warnings (e.g. about degraded connections) to the console
+/// by default.
+fn init_once() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
+}
+
+/// Retries `open` while iceoryx2 reports the service as in flux (`in_flux`: being created or
+/// removed by another process at this moment).
+fn retry_in_flux<T, E>(
+    mut open: impl FnMut() -> std::result::Result<T, E>,
+    in_flux: impl Fn(&E) -> bool,
+) -> std::result::Result<T, E> {
+    let mut tries = 0;
+    loop {
+        match open() {
+            Err(e) if tries < FLUX_RETRIES && in_flux(&e) => {
+                tries += 1;
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            r => return r,
+        }
+    }
+}
+
+/// Lets a thread wait for the next frame by waiting on the paired event service.
+fn wait_on(listener: &Listener<Svc>, deadline: Instant) -> std::result::Result<bool, String> {
+    let now = Instant::now();
+    if now >= deadline {
+        return Ok(false);
+    }
+    match listener.timed_wait(|_| {}, deadline - now) {
+        Ok(_) => Ok(true),
+        // A signal (SIGTERM, Ctrl-C) woke the wait: report a timeout so the caller can look at
+        // its stop flag.
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+        Err(e) => Err(format!("{e:?}")),
+    }
+}
+
+/// The iceoryx2 side of one [`crate::Transport`] and its clones: one node, made on first use.
+pub(crate) struct Iox {
+    namespace: String,
+    node: Mutex<Option<Node<Svc>>>,
+}
+
+impl Iox {
+    pub(crate) fn new(cfg: &TransportConfig) -> Iox {
+        Iox { namespace: cfg.namespace.clone(), node: Mutex::new(None) }
+    }
+
+    /// Runs `f` with the node, making it first if needed. The node is named after the
+    /// namespace, which is how [`cleanup_dead`] finds the dead nodes of this namespace.
+    fn with_node<R>(&self, what: &str, f: impl FnOnce(&Node<Svc>) -> Result<R>) -> Result<R> {
+        init_once();
+        let mut node = self.node.lock().unwrap_or_else(|e| e.into_inner());
+        if node.is_none() {
+            let name = NodeName::new(&self.namespace).map_err(|e| open_err(what, e))?;
+            let made = NodeBuilder::new()
+                .name(&name)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<Svc>()
+                .map_err(|e| open_err(what, e))?;
+            *node = Some(made);
+        }
+        f(node.as_ref().expect("made above"))
+    }
+
+    fn name(&self, what: &str, suffix: &str) -> Result<ServiceName> {
+        let full = format!("{}/{what}{suffix}", self.namespace);
+        ServiceName::new(&full).map_err(|e| open_err(what, e))
+    }
+
+    fn pubsub(&self, node: &Node<Svc>, topic: &str, delivery: Delivery) -> Result<PubSub> {
+        let name = self.name(topic, "")?;
+        retry_in_flux(
+            || {
+                let b = node
+                    .service_builder(&name)
+                    .publish_subscribe::<[u8]>()
+                    .max_publishers(MAX_PUBLISHERS)
+                    .max_nodes(MAX_NODES)
+                    .subscriber_max_borrowed_samples(1);
+                match delivery {
+                    Delivery::Queue { depth } => b
+                        .max_subscribers(MAX_QUEUE_SUBSCRIBERS)
+                        .subscriber_max_buffer_size(depth.max(1))
+                        .history_size(0)
+                        .enable_safe_overflow(false),
+                    Delivery::Latest => b
+                        .max_subscribers(MAX_LATEST_SUBSCRIBERS)
+                        .subscriber_max_buffer_size(1)
+                        .history_size(1)
+                        .enable_safe_overflow(true),
+                }
+                .open_or_create()
+            },
+            |e| matches!(e, PublishSubscribeOpenOrCreateError::SystemInFlux),
+        )
+        .map_err(|e| open_err(topic, e))
+    }
+
+    fn events(&self, node: &Node<Svc>, what: &str, suffix: &str) -> Result<Events> {
+        let name = self.name(what, suffix)?;
+        retry_in_flux(
+            || {
+                node.service_builder(&name)
+                    .event()
+                    .max_notifiers(MAX_EVENT_PORTS)
+                    .max_listeners(MAX_EVENT_PORTS)
+                    .max_nodes(MAX_NODES)
+                    .open_or_create()
+            },
+            |e| matches!(e, EventOpenOrCreateError::SystemInFlux),
+        )
+        .map_err(|e| open_err(what, format!("event service `{suffix}`: {e:?}")))
+    }
+
+    fn request_response(&self, node: &Node<Svc>, service: &str) -> Result<RequestResponse> {
+        let name = self.name(service, "")?;
+        retry_in_flux(
+            || {
+                node.service_builder(&name)
+                    .request_response::<[u8], [u8]>()
+                    .max_clients(MAX_CLIENTS)
+                    .max_servers(MAX_SERVERS)
+                    .max_nodes(MAX_NODES)
+                    // a request whose client gave up (timed out) is skipped by the server
+                    .enable_fire_and_forget_requests(false)
+                    .open_or_create()
+            },
+            |e| matches!(e, RequestResponseOpenOrCreateError::SystemInFlux),
+        )
+        .map_err(|e| open_err(service, e))
+    }
+
+    pub(crate) fn publisher(&self, topic: &str, opts: TopicOpts) -> Result<Box<dyn crate::Publisher>> {
+        self.with_node(topic, |node| {
+            let service = self.pubsub(node, topic, opts.delivery)?;
+            let data = self.events(node, topic, "/ev")?;
+            let join = self.events(node, topic, "/join")?;
+            let port = service
+                .publisher_builder()
+                .initial_max_slice_len(opts.initial_max_len.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .max_loaned_samples(1)
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(|info: &BackpressureInfo| {
+                    if info.elapsed_time >= SEND_BLOCK_LIMIT {
+                        BackpressureAction::DiscardData
+                    } else {
+                        BackpressureAction::Retry
+                    }
+                })
+                .create()
+                .map_err(|e| open_err(topic, e))?;
+            let port = Arc::new(port);
+            let notifier = Arc::new(data.notifier_builder().create().map_err(|e| open_err(topic, e))?);
+            // before the hello below, so that no subscriber's answer is missed
+            let joined = join.listener_builder().create().map_err(|e| open_err(topic, e))?;
+            port.update_connections().map_err(|e| open_err(topic, e))?;
+            let pubs = self.events(node, topic, "/pubs")?;
+            let hello = pubs.notifier_builder().create().map_err(|e| open_err(topic, e))?;
+            hello.notify().map_err(|e| open_err(topic, e))?;
+            // Until a subscriber that was already there has taken its side of the connection,
+            // iceoryx2 drops (without error) every frame beyond its buffer instead of blocking:
+            // give its attach thread a moment to answer
+            let mut attached = false;
+            if service.dynamic_config().number_of_subscribers() > 0 {
+                let n = joined.timed_wait(|_| {}, ATTACH_WAIT).map_err(|e| open_err(topic, e))?;
+                attached = n > 0;
+            }
+            let late_joiners = match opts.delivery {
+                Delivery::Queue { .. } => None,
+                // a subscriber joined: connecting to it hands it the history (the last frame);
+                // then wake it up
+                Delivery::Latest => {
+                    let (port, notifier) = (Arc::clone(&port), Arc::clone(&notifier));
+                    let on_join = move || {
+                        if port.update_connections().is_ok() {
+                            let _ = notifier.notify();
+                        }
+                    };
+                    Some(EventThread::start(topic, "latest", &join, on_join)?)
+                }
+            };
+            Ok(Box::new(IoxPublisher {
+                topic: topic.to_owned(),
+                max_len: opts.initial_max_len,
+                _late_joiners: late_joiners,
+                port,
+                notifier,
+                joined,
+                attached,
+                service,
+            }) as Box<dyn crate::Publisher>)
+        })
+    }
+
+    pub(crate) fn subscriber(&self, topic: &str, opts: TopicOpts) -> Result<Box<dyn crate::Subscriber>> {
+        self.with_node(topic, |node| {
+            let service = self.pubsub(node, topic, opts.delivery)?;
+            let data = self.events(node, topic, "/ev")?;
+            let join = self.events(node, topic, "/join")?;
+            let (buffer, history) = match opts.delivery {
+                Delivery::Queue { depth } => (depth.max(1), 0),
+                Delivery::Latest => (1, 1),
+            };
+            let port = Arc::new(
+                service
+                    .subscriber_builder()
+                    .buffer_size(buffer)
+                    .history_request(history)
+                    .create()
+                    .map_err(|e| open_err(topic, e))?,
+            );
+            // the listener first, so that the wake-up after a late joiner's history is not missed
+            let listener = data.listener_builder().create().map_err(|e| open_err(topic, e))?;
+            let hello = Arc::new(join.notifier_builder().create().map_err(|e| open_err(topic, e))?);
+            // a new publisher says hello on `pubs`: take our side of the connection at once,
+            // then tell it we are there
+            let pubs = self.events(node, topic, "/pubs")?;
+            let (attach_port, attached) = (Arc::clone(&port), Arc::clone(&hello));
+            let attacher = EventThread::start(topic, "attach", &pubs, move || {
+                if attach_port.update_connections().is_ok() {
+                    let _ = attached.notify();
+                }
+            })?;
+            hello.notify().map_err(|e| open_err(topic, e))?;
+            Ok(Box::new(IoxSubscriber {
+                topic: topic.to_owned(),
+                _attacher: attacher,
+                port,
+                listener,
+                _service: service,
+            }) as Box<dyn crate::Subscriber>)
+        })
+    }
+
+    pub(crate) fn server(&self, service: &str, max_len: usize) -> Result<Box<dyn crate::Server>> {
+        self.with_node(service, |node| {
+            let rr = self.request_response(node, service)?;
+            let req = self.events(node, service, "/req")?;
+            let rep = self.events(node, service, "/rep")?;
+            let port = rr
+                .server_builder()
+                .initial_max_slice_len(max_len.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+                .map_err(|e| open_err(service, e))?;
+            let requests = req.listener_builder().create().map_err(|e| open_err(service, e))?;
+            let replies = rep.notifier_builder().create().map_err(|e| open_err(service, e))?;
+            // wakes clients that wait for a server to appear
+            replies.notify().map_err(|e| open_err(service, e))?;
+            Ok(Box::new(IoxServer { service: service.to_owned(), port, requests, replies, _rr: rr })
+                as Box<dyn crate::Server>)
+        })
+    }
+
+    pub(crate) fn client(&self, service: &str, max_len: usize) -> Result<Box<dyn crate::Client>> {
+        self.with_node(service, |node| {
+            let rr = self.request_response(node, service)?;
+            let req = self.events(node, service, "/req")?;
+            let rep = self.events(node, service, "/rep")?;
+            let port = rr
+                .client_builder()
+                .initial_max_slice_len(max_len.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+                .map_err(|e| open_err(service, e))?;
+            let requests = req.notifier_builder().create().map_err(|e| open_err(service, e))?;
+            let replies = rep.listener_builder().create().map_err(|e| open_err(service, e))?;
+            Ok(Box::new(IoxClient { service: service.to_owned(), max_len, port, requests, replies, _rr: rr })
+                as Box<dyn crate::Client>)
+        })
+    }
+}
+
+/// Removes the stale resources of the dead nodes whose name is `namespace`.
+pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
+    init_once();
+    let mut dead = Vec::new();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            if view.details().as_ref().is_some_and(|d| d.name().as_str() == namespace) {
+                dead.push(view);
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| open_err(namespace, format!("listing nodes: {e:?}")))?;
+    let mut removed = 0;
+    for view in dead {
+        // Err only when another process is cleaning the same node for longer than that, or on
+        // missing permissions: either way not ours to finish now
+        if view.blocking_remove_stale_resources(Duration::from_secs(1)).is_ok() {
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
+struct IoxPublisher {
+    topic: String,
+    max_len: usize,
+    /// Declared before `port`: stops first.
+    _late_joiners: Option<EventThread>,
+    port: Arc<PubPort>,
+    notifier: Arc<Notifier<Svc>>,
+    /// Subscribers say hello here when they open, and when they have taken their side of the
+    /// connection to a new publisher; `wait_for_subscriber` waits on it.
+    joined: Listener<Svc>,
+    /// A subscriber said hello since this publisher was made.
+    attached: bool,
+    service: PubSub,
+}
+
+impl crate::Publisher for IoxPublisher {
+    fn send_with(&mut self, len: usize, fill: &mut dyn FnMut(&mut [u8])) -> Result<()> {
+        let mut sample =
+            self.port.loan_slice_uninit(len).map_err(|e| loan_err(&self.topic, len, self.max_len, e))?;
+        let payload: &mut [MaybeUninit<u8>] = sample.payload_mut();
+        // SAFETY: the loaned sample lies in a mapped shared-memory segment; every byte of such a
+        // mapping holds a value (zero from the kernel, or an older frame), so viewing it as
+        // `[u8]` reads nothing uninitialised. The slice is exactly `len` bytes, exclusively ours
+        // until `send`.
+        let bytes =
+            unsafe { std::slice::from_raw_parts_mut(payload.as_mut_ptr().cast::<u8>(), payload.len()) };
+        fill(bytes);
+        // SAFETY: as above, all bytes are initialised; `fill` wrote the frame.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| send_err(&self.topic, e))?;
+        self.notifier.notify().map_err(|e| send_err(&self.topic, e))?;
+        Ok(())
+    }
+
+    /// True once a subscriber exists and has answered this publisher's hello (or opened after
+    /// it): only then are both sides of their connection in place.
+    fn wait_for_subscriber(&mut self, timeout: Duration) -> Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if !self.attached {
+                let n = self.joined.try_wait(|_| {}).map_err(|e| send_err(&self.topic, e))?;
+                self.attached = n > 0;
+            }
+            if self.attached && self.service.dynamic_config().number_of_subscribers() > 0 {
+                self.port.update_connections().map_err(|e| send_err(&self.topic, e))?;
+                return Ok(true);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(false);
+            }
+            let n = self.joined.timed_wait(|_| {}, deadline - now).map_err(|e| send_err(&self.topic, e))?;
+            self.attached |= n > 0;
+        }
+    }
+}
+
+/// A thread that runs `on_event` whenever a listener of `events` wakes up, until dropped.
+struct EventThread {
+    stop: Arc<AtomicBool>,
+    /// Wakes the thread when it is to stop.
+    waker: Notifier<Svc>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl EventThread {
+    fn start(
+        topic: &str,
+        what: &str,
+        events: &Events,
+        mut on_event: impl FnMut() + Send + 'static,
+    ) -> Result<EventThread> {
+        let listener = events.listener_builder().create().map_err(|e| open_err(topic, e))?;
+        let waker = events.notifier_builder().create().map_err(|e| open_err(topic, e))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopped = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name(format!("iox-{what}-{topic}"))
+            .spawn(move || {
+                while !stopped.load(Ordering::Acquire) {
+                    match listener.timed_wait(|_| {}, Duration::from_secs(1)) {
+                        Ok(0) => {}
+                        Ok(_) if stopped.load(Ordering::Acquire) => {}
+                        Ok(_) => on_event(),
+                        Err(_) => std::thread::sleep(Duration::from_millis(10)),
+                    }
+                }
+            })
+            .map_err(|e| open_err(topic, e))?;
+        Ok(EventThread { stop, waker, thread: Some(thread) })
+    }
+}
+
+impl Drop for EventThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        let _ = self.waker.notify();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct IoxSubscriber {
+    topic: String,
+    /// Declared before `port`: stops first.
+    _attacher: EventThread,
+    port: Arc<SubPort>,
+    listener: Listener<Svc>,
+    _service: PubSub,
+}
+
+impl crate::Subscriber for IoxSubscriber {
+    fn recv(&mut self, timeout: Duration, f: &mut dyn FnMut(&[u8])) -> Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(sample) = self.port.receive().map_err(|e| recv_err(&self.topic, e))? {
+                f(sample.payload());
+                return Ok(true);
+            }
+            if !wait_on(&self.listener, deadline).map_err(|e| recv_err(&self.topic, e))? {
+                return Ok(false);
+            }
+        }
+    }
+}
+
+struct IoxServer {
+    service: String,
+    port: ServerPort,
+    requests: Listener<Svc>,
+    replies: Notifier<Svc>,
+    _rr: RequestResponse,
+}
+
+impl crate::Server for IoxServer {
+    fn serve(&mut self, timeout: Duration, handler: &mut dyn FnMut(&[u8]) -> Vec<u8>) -> Result<bool> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(active) = self.port.receive().map_err(|e| recv_err(&self.service, e))? {
+                let reply = handler(active.payload());
+                let out = active
+                    .loan_slice_uninit(reply.len())
+                    .map_err(|e| loan_err(&self.service, reply.len(), usize::MAX, e))?;
+                out.write_from_slice(&reply).send().map_err(|e| send_err(&self.service, e))?;
+                self.replies.notify().map_err(|e| send_err(&self.service, e))?;
+                return Ok(true);
+            }
+            if !wait_on(&self.requests, deadline).map_err(|e| recv_err(&self.service, e))? {
+                return Ok(false);
+            }
+        }
+    }
+}
+
+struct IoxClient {
+    service: String,
+    max_len: usize,
+    port: ClientPort,
+    requests: Notifier<Svc>,
+    replies: Listener<Svc>,
+    _rr: RequestResponse,
+}
+
+impl crate::Client for IoxClient {
+    fn request(&mut self, req: &[u8], timeout: Duration) -> Result<Vec<u8>> {
+        let deadline = Instant::now() + timeout;
+        let timed_out = || TransportError::Timeout { topic: self.service.clone(), timeout };
+        loop {
+            let pending = self
+                .port
+                .loan_slice_uninit(req.len())
+                .map_err(|e| loan_err(&self.service, req.len(), self.max_len, e))?
+                .write_from_slice(req)
+                .send()
+                .map_err(|e| send_err(&self.service, e))?;
+            if pending.number_of_server_connections() == 0 {
+                // no server yet: a new server notifies `rep` once; then send again
+                if !wait_on(&self.replies, deadline).map_err(|e| recv_err(&self.service, e))? {
+                    return Err(timed_out());
+                }
+                continue;
+            }
+            self.requests.notify().map_err(|e| send_err(&self.service, e))?;
+            loop {
+                if let Some(reply) = pending.receive().map_err(|e| recv_err(&self.service, e))? {
+                    return Ok(reply.payload().to_vec());
+                }
+                if !wait_on(&self.replies, deadline).map_err(|e| recv_err(&self.service, e))? {
+                    // dropping `pending` tells the server the reply is no longer wanted
+                    return Err(timed_out());
+                }
+            }
+        }
+    }
+}
