@@ -1,0 +1,118 @@
+//! The command line: definitions only; `lib.rs` dispatches.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "offcomm", version, about = "Offline communication learning for cooperative multi-agent RL")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// A config file with the run's output folder and overrides.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Experiment config (TOML), e.g. config/quickstart.toml.
+    pub config: PathBuf,
+    /// Output folder of the run [default: runs/<config name>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override a config key: --set collect.episodes=100 (TOML values; bare words are strings).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the whole pipeline of a config: dataset server, actors (and the learner once it
+    /// lands), with progress, until the configured work is done.
+    Run(RunArgs),
+    /// Collect the config's dataset: dataset server and actors only.
+    Collect(RunArgs),
+    /// Train on a stored dataset (not available yet: the learner is being built).
+    Train(RunArgs),
+    /// Evaluate trained weights in the environment (not available yet).
+    Eval(RunArgs),
+    /// Run the dataset server of a config by hand (the launcher starts it for you).
+    Server(RunArgs),
+    /// Run one actor of a config by hand (the launcher starts them for you).
+    Actor {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Index of this actor, below actors.count.
+        #[arg(long)]
+        id: u32,
+    },
+    /// Inspect and check stored datasets.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+    /// Tables and figures from run folders (not available yet).
+    Report {
+        /// Run folders.
+        runs: Vec<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Episode count, and per source the count and mean return.
+    Info {
+        /// Dataset folder (a run's `dataset/`).
+        dir: PathBuf,
+    },
+    /// Check every record's checksum and decode every episode; exits non-zero on damage.
+    Verify {
+        /// Dataset folder.
+        dir: PathBuf,
+    },
+    /// Export to numpy .npz: PyMARL-like padded arrays (E, T, N, ...) with `filled`, `source`
+    /// and `messages` (layout: README, "Datasets").
+    Export {
+        /// Dataset folder (a store or a mixture).
+        dir: PathBuf,
+        /// The .npz file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Build a named mixture of source datasets, e.g. Room-expert-expert-medium: by default a
+    /// mixture manifest that reads the folders in place (nothing copied).
+    Mix {
+        /// Source dataset folders.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Folder of the mixture (new).
+        #[arg(long)]
+        out: PathBuf,
+        /// Name of the mixture [default: the name of --out].
+        #[arg(long)]
+        name: Option<String>,
+        /// Copy the episodes into a new store instead.
+        #[arg(long)]
+        copy: bool,
+        /// Take the first N episodes of every source folder [default: all].
+        #[arg(long, value_name = "N")]
+        take: Option<u64>,
+    },
+    /// Zero the messages of chosen senders in a share of the episodes (paper, appendix G) and
+    /// write the result as a new dataset: `--senders 0-3 --share 0.5 --senders 4-7` masks
+    /// senders 0-3 in half of each source's episodes and senders 4-7 in the other half.
+    Mask {
+        /// Dataset folder.
+        dir: PathBuf,
+        /// Folder of the masked copy (new).
+        #[arg(long)]
+        out: PathBuf,
+        /// Senders of one group, e.g. 0-3 or 0,2,5; repeat for more groups.
+        #[arg(long, required = true, value_name = "LIST")]
+        senders: Vec<String>,
+        /// Share of each source's episodes for the group of the same position; the last group
+        /// may go without, and then takes every episode left.
+        #[arg(long, value_name = "FRACTION")]
+        share: Vec<f64>,
+        /// Seed of the choice of episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}

@@ -1,0 +1,223 @@
+//! The launcher: starts the dataset server and the actors of a config, shows progress, reaps
+//! and restarts children that die (bounded), and stops everything on completion, Ctrl-C or a
+//! fatal error, saying which process failed and why.
+
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use offcomm_settings::{topics, Config};
+use offcomm_transport::{Client, Transport};
+use offcomm_wire::{Message, ServerStatus, StatusRequest};
+
+use crate::signals;
+use crate::supervise::{describe, spawn, Proc, Role};
+
+const TICK: Duration = Duration::from_millis(200);
+const READY_TIMEOUT: Duration = Duration::from_secs(60);
+const GRACE: Duration = Duration::from_secs(10);
+
+/// How the watch loop ended.
+enum Outcome {
+    Done,
+    Interrupted,
+    Failed(String),
+}
+
+/// `offcomm collect` (and `run` until the learner lands).
+pub fn collect(cfg: &Config) -> Result<i32> {
+    let stop = signals::install();
+    let config_path = cfg
+        .write_resolved()
+        .with_context(|| format!("writing the resolved config into {}", cfg.out_dir().display()))?;
+    eprintln!("offcomm: run folder {} (resolved config: {})", cfg.out_dir().display(), config_path.display());
+    let transport = Transport::new(cfg.transport.as_peer());
+    transport.cleanup_dead().context("removing what dead processes left in shared memory")?;
+
+    let mut server = spawn(Role::Server, &config_path, 0)?;
+    let mut status = transport.client(topics::STATUS, 1 << 20)?;
+    wait_ready(&mut server, status.as_mut(), stop)?;
+    let n = cfg.actor_count();
+    eprintln!(
+        "offcomm: collecting {} episodes of {} from {} with {n} actor process{} over {:?}",
+        cfg.collect.episodes,
+        cfg.env.build()?.spec().name,
+        cfg.collect.sources.join(", "),
+        if n == 1 { "" } else { "es" },
+        cfg.transport.kind,
+    );
+    let mut actors =
+        (0..n as u32).map(|i| spawn(Role::Actor(i), &config_path, 0)).collect::<Result<Vec<_>>>()?;
+
+    let progress = Progress::new(cfg.collect.episodes);
+    let max_restarts = cfg.actors.max_restarts;
+    let outcome = loop {
+        if stop.load(Ordering::SeqCst) {
+            break Outcome::Interrupted;
+        }
+        if let Some(st) = server.poll()? {
+            let max_restarts = cfg.dataset.max_restarts;
+            if server.restarts >= max_restarts {
+                break Outcome::Failed(format!(
+                    "the dataset server died {} times; last: {}",
+                    server.restarts + 1,
+                    describe(st)
+                ));
+            }
+            progress.say(&format!(
+                "dataset server died ({}); restarting it ({}/{max_restarts})",
+                describe(st),
+                server.restarts + 1
+            ));
+            transport.cleanup_dead()?;
+            server = spawn(Role::Server, &config_path, server.restarts + 1)?;
+            status = transport.client(topics::STATUS, 1 << 20)?;
+            if let Err(e) = wait_ready(&mut server, status.as_mut(), stop) {
+                // A server that died again before it was ready counts as one more restart
+                // (the next turn of the loop reaps it); anything else ends the run.
+                if server.poll()?.is_none() && !stop.load(Ordering::SeqCst) {
+                    break Outcome::Failed(format!("{e:#}"));
+                }
+            }
+            continue;
+        }
+        let mut failed = None;
+        for a in actors.iter_mut() {
+            match a.poll()? {
+                Some(st) if !st.success() => {
+                    if a.restarts >= max_restarts {
+                        failed =
+                            Some(format!("{} died {} times; last: {}", a.role, a.restarts + 1, describe(st)));
+                        break;
+                    }
+                    progress.say(&format!(
+                        "{} died ({}); restarting it ({}/{max_restarts})",
+                        a.role,
+                        describe(st),
+                        a.restarts + 1
+                    ));
+                    transport.cleanup_dead()?;
+                    *a = spawn(a.role.clone(), &config_path, a.restarts + 1)?;
+                }
+                _ => {}
+            }
+        }
+        if let Some(why) = failed {
+            break Outcome::Failed(why);
+        }
+        if let Ok(s) = query(status.as_mut()) {
+            progress.update(&s);
+            if s.episodes >= s.target {
+                break Outcome::Done;
+            }
+            if actors.iter_mut().all(|a| !a.running()) {
+                break Outcome::Failed(format!(
+                    "the actors finished but the dataset holds {} of {} episodes ({} rejected: {})",
+                    s.episodes,
+                    s.target,
+                    s.rejected.iter().map(|(_, n)| n).sum::<u64>(),
+                    s.rejected.iter().map(|(why, n)| format!("{n} x {why}")).collect::<Vec<_>>().join(", "),
+                ));
+            }
+        }
+        std::thread::sleep(TICK);
+    };
+    let last = query(status.as_mut()).ok();
+    progress.finish();
+
+    // Actors first (they hold nothing the server has not acknowledged), then the server, which
+    // syncs and writes its manifest on the way out.
+    let _ = offcomm_actors::publish_stop(&transport);
+    for a in actors.iter_mut() {
+        if let Ok(st) = a.stop(GRACE) {
+            if !st.success() && matches!(outcome, Outcome::Done) {
+                eprintln!("offcomm: {} ended with {} during shutdown", a.role, describe(st));
+            }
+        }
+    }
+    let server_exit = server.stop(GRACE)?;
+    transport.cleanup_dead()?;
+
+    match outcome {
+        Outcome::Done => {
+            if !server_exit.success() {
+                bail!("the dataset server ended with {} during shutdown", describe(server_exit));
+            }
+            if let Some(s) = last {
+                eprintln!("offcomm: collected {} episodes ({} duplicates dropped)", s.episodes, s.duplicates);
+            }
+            print!("{}", offcomm_dataset::tools::info(&cfg.dataset.dir)?);
+            println!("dataset: {}", cfg.dataset.dir.display());
+            Ok(0)
+        }
+        Outcome::Interrupted => {
+            eprintln!("offcomm: interrupted; every process stopped, and the dataset keeps every acknowledged episode");
+            Ok(130)
+        }
+        Outcome::Failed(why) => bail!("{why}; every process stopped"),
+    }
+}
+
+/// Waits until the server answers a status request (its readiness signal).
+fn wait_ready(server: &mut Proc, status: &mut dyn Client, stop: &AtomicBool) -> Result<()> {
+    let deadline = Instant::now() + READY_TIMEOUT;
+    loop {
+        if query(status).is_ok() {
+            return Ok(());
+        }
+        if let Some(st) = server.poll()? {
+            bail!("the dataset server exited before it was ready: {}", describe(st));
+        }
+        if stop.load(Ordering::SeqCst) {
+            bail!("interrupted while waiting for the dataset server");
+        }
+        if Instant::now() > deadline {
+            bail!("the dataset server (pid {}) did not answer within {READY_TIMEOUT:?}", server.pid());
+        }
+    }
+}
+
+fn query(status: &mut dyn Client) -> Result<ServerStatus> {
+    let reply = status.request(&StatusRequest {}.encode(), Duration::from_millis(500))?;
+    Ok(ServerStatus::decode(&reply)?)
+}
+
+/// A bar on a terminal; a line every few seconds otherwise (logs, CI).
+struct Progress {
+    bar: ProgressBar,
+    tty: bool,
+    last_line: std::cell::Cell<Instant>,
+}
+
+impl Progress {
+    fn new(target: u64) -> Progress {
+        let tty = std::io::stderr().is_terminal();
+        let bar = if tty { ProgressBar::new(target) } else { ProgressBar::hidden() };
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} episodes [{elapsed}] {msg}")
+                .expect("valid template"),
+        );
+        Progress { bar, tty, last_line: std::cell::Cell::new(Instant::now()) }
+    }
+
+    fn update(&self, s: &ServerStatus) {
+        let by_source =
+            s.sources.iter().map(|c| format!("{} {}", c.source, c.episodes)).collect::<Vec<_>>().join(", ");
+        self.bar.set_position(s.episodes);
+        self.bar.set_message(by_source.clone());
+        if !self.tty && self.last_line.get().elapsed() >= Duration::from_secs(2) {
+            self.last_line.set(Instant::now());
+            eprintln!("offcomm: {}/{} episodes ({by_source})", s.episodes, s.target);
+        }
+    }
+
+    fn say(&self, line: &str) {
+        self.bar.suspend(|| eprintln!("offcomm: {line}"));
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}

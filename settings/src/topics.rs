@@ -1,0 +1,31 @@
+//! Topic names and options every process of a run agrees on.
+
+use offcomm_transport::{Delivery, TopicOpts};
+
+pub const EPISODES: &str = "episodes";
+pub const CONTROL: &str = "control";
+pub const STATUS: &str = "status";
+/// Request-reply: a learner's `BatchRequest`, answered with a `Batch` or a `BatchError`.
+pub const BATCHES: &str = "batches";
+
+/// Largest request and reply the batch service expects at first (iceoryx2 grows beyond it).
+pub const BATCH_MAX_LEN: usize = 4 << 20;
+
+pub fn acks(actor_id: u32) -> String {
+    format!("acks/{actor_id}")
+}
+
+/// Episodes: queued, `in_flight` deep per actor.
+pub fn episode_opts(in_flight: usize) -> TopicOpts {
+    TopicOpts { delivery: Delivery::Queue { depth: in_flight }, initial_max_len: 64 << 10 }
+}
+
+/// Acks: queued, room for two windows.
+pub fn ack_opts(in_flight: usize) -> TopicOpts {
+    TopicOpts { delivery: Delivery::Queue { depth: 2 * in_flight }, initial_max_len: 512 }
+}
+
+/// Control: the newest command wins, late joiners see it.
+pub fn control_opts() -> TopicOpts {
+    TopicOpts { delivery: Delivery::Latest, initial_max_len: 256 }
+}
