@@ -1,10 +1,11 @@
 //! Room throughput on one core: raw env steps (with observation encoding), then whole episodes
-//! of the expert and random sources. `cargo bench -p offcomm-envs`.
+//! of the expert and random sources; last, whole episodes of the imaginary communication game
+//! (default game, dataset source). `cargo bench -p offcomm-envs`.
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use offcomm_envs::{make_source, run_episode, Env, EnvConfig, RoomConfig, ROOM_ACTIONS};
+use offcomm_envs::{make_source, run_episode, Env, EnvConfig, GameConfig, RoomConfig, ROOM_ACTIONS};
 
 fn main() {
     let cfg = EnvConfig::Room(RoomConfig::default());
@@ -33,6 +34,20 @@ fn main() {
             ret / episodes as f64
         );
     }
+
+    let game = EnvConfig::Game(GameConfig::default());
+    let mut env = game.build().unwrap();
+    let mut source = make_source("dataset", &game).unwrap();
+    let episodes = 1_000_000;
+    let t0 = Instant::now();
+    let ret: f64 =
+        (0..episodes).map(|seed| run_episode(&mut *env, &mut *source, seed, 0, seed).ret() as f64).sum();
+    let s = t0.elapsed().as_secs_f64();
+    println!(
+        "game (n 4, p 8, q 2) dataset run_episode: {:>9.0} episodes/s, mean return {:.3}",
+        episodes as f64 / s,
+        ret / episodes as f64
+    );
 }
 
 /// Steps with pseudo-random actions (xorshift, not counted as env work), resetting at each end.

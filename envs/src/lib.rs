@@ -1,9 +1,11 @@
 //! Benchmark environments and behaviour sources; no IO, no transport, no threads.
 //!
 //! - [`Env`]: a Dec-POMDP with communication, stepped with caller-owned buffers. [`Room`] is the
-//!   first; [`EnvConfig`] names and validates the ones a config can pick.
-//! - [`Source`]: who acts and speaks in an episode (`expert1`, `expert2`, `random`), made by
-//!   [`make_source`]. Sources see only observations, received messages and their own memory.
+//!   first, [`Game`] the imaginary communication game; [`EnvConfig`] names and validates the
+//!   ones a config can pick.
+//! - [`Source`]: who acts and speaks in an episode (`expert1`, `expert2`, `random` in Room;
+//!   `dataset`, `random` in the game), made by [`make_source`]. Sources see only observations,
+//!   received messages and their own memory.
 //! - [`run_episode`]: one episode of a source in an environment, as the wire's [`Episode`].
 //!
 //! Buffer layouts (all flat, row-major): observations `n * obs_dim`, state `state_dim`,
@@ -12,15 +14,19 @@
 
 mod episode;
 mod expert;
+mod game;
 mod random;
 mod room;
+pub mod smac;
 mod source;
 
 pub use episode::{run_episode, try_run_episode};
 pub use expert::{Protocol, RoomExpert};
+pub use game::{Game, GameConfig, GameDataset, GameLayout, GAME_ACTIONS};
 pub use random::RandomSource;
 pub use room::{Room, RoomConfig, RoomLayout, RoomView, DOWN, LEFT, RIGHT, ROOM_ACTIONS, STAY, UP};
-pub use source::{make_source, Source, SOURCE_NAMES};
+pub use smac::{Smac, SmacConfig, SmacExpert};
+pub use source::{make_source, source_names, Source, SOURCE_NAMES};
 
 pub use offcomm_wire::{EnvSpec, Episode};
 use serde::{Deserialize, Serialize};
@@ -63,6 +69,10 @@ pub struct StepOutcome {
 pub enum EnvConfig {
     /// `name = "room"`.
     Room(RoomConfig),
+    /// `name = "game"`: the imaginary communication game.
+    Game(GameConfig),
+    /// `name = "smac"`: a StarCraft-like map, `map = "MMM"` and optional overrides.
+    Smac(SmacConfig),
 }
 
 impl EnvConfig {
@@ -70,6 +80,8 @@ impl EnvConfig {
     pub fn build(&self) -> Result<Box<dyn Env>, EnvError> {
         match self {
             EnvConfig::Room(cfg) => Ok(Box::new(Room::new(cfg)?)),
+            EnvConfig::Game(cfg) => Ok(Box::new(Game::new(cfg)?)),
+            EnvConfig::Smac(cfg) => Ok(Box::new(Smac::new(cfg)?)),
         }
     }
 }
@@ -81,6 +93,12 @@ pub enum EnvError {
     Invalid { key: &'static str, got: u64, why: String },
     #[error("unknown source `{name}`: the valid names are {}", valid.join(", "))]
     UnknownSource { name: String, valid: Vec<&'static str> },
+    #[error("source `{name}` does not run in env `{env}`: its sources are {}", valid.join(", "))]
+    WrongEnv { name: String, env: &'static str, valid: Vec<&'static str> },
+    #[error("unknown smac map `{name}`: the maps are {}", valid.join(", "))]
+    UnknownMap { name: String, valid: Vec<&'static str> },
+    #[error("smac map `{map}`: {why}")]
+    Map { map: String, why: String },
     #[error("source `{source_name}` produced an invalid episode: {error}")]
     Episode { source_name: String, error: offcomm_wire::WireError },
 }

@@ -2,7 +2,9 @@
 
 mod config;
 mod episode;
+mod game;
 mod room;
+mod smac;
 mod sources;
 
 use offcomm_envs::{Room, RoomConfig};

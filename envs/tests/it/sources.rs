@@ -1,8 +1,8 @@
 //! Behaviour sources: the expert's protocols and success, the random source, names.
 
 use offcomm_envs::{
-    make_source, run_episode, Env, EnvConfig, EnvError, Protocol, RoomConfig, RoomExpert, Source,
-    SOURCE_NAMES,
+    make_source, run_episode, source_names, Env, EnvConfig, EnvError, Protocol, RoomConfig, RoomExpert,
+    Source,
 };
 
 use crate::room;
@@ -116,15 +116,16 @@ fn random_source_is_far_below_the_expert() {
 
 #[test]
 fn unknown_source_lists_the_valid_names() {
-    let err = make_source("expert3", &EnvConfig::Room(RoomConfig::default())).err().unwrap();
-    assert_eq!(err, EnvError::UnknownSource { name: "expert3".into(), valid: SOURCE_NAMES.to_vec() });
+    let cfg = EnvConfig::Room(RoomConfig::default());
+    let err = make_source("expert3", &cfg).err().unwrap();
+    assert_eq!(err, EnvError::UnknownSource { name: "expert3".into(), valid: source_names(&cfg).to_vec() });
     assert_eq!(err.to_string(), "unknown source `expert3`: the valid names are expert1, expert2, random");
 }
 
 #[test]
 fn source_labels() {
     let cfg = EnvConfig::Room(RoomConfig::default());
-    for name in SOURCE_NAMES {
+    for &name in source_names(&cfg) {
         assert_eq!(make_source(name, &cfg).unwrap().name(), name);
     }
 }
