@@ -37,7 +37,25 @@ ensure_libtorch() {
     export PYTHONPATH="$TORCH_DIR"
 }
 
+# numpy, for the test that loads a dataset export with numpy itself (dataset-server/tests/tools.rs);
+# installed beside libtorch, once, and put on PYTHONPATH.
+NUMPY_VERSION=2.2.6
+NUMPY_DIR="$OFFCOMM_CACHE/numpy-$NUMPY_VERSION"
+
+ensure_numpy() {
+    if [ ! -d "$NUMPY_DIR/numpy" ]; then
+        say "installing numpy==$NUMPY_VERSION from PyPI into $NUMPY_DIR (once, for the export test)"
+        mkdir -p "$OFFCOMM_CACHE"
+        rm -rf "$NUMPY_DIR.partial"
+        python3 -m pip install --disable-pip-version-check --no-cache-dir --quiet \
+            --target "$NUMPY_DIR.partial" "numpy==$NUMPY_VERSION"
+        mv "$NUMPY_DIR.partial" "$NUMPY_DIR"
+    fi
+    export PYTHONPATH="$PYTHONPATH:$NUMPY_DIR"
+}
+
 ensure_all() {
     ensure_rust
     ensure_libtorch
+    ensure_numpy
 }

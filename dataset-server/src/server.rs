@@ -3,12 +3,13 @@
 //! arrived together), answers status requests, and stops on a `Stop` or SIGTERM.
 //!
 //! One thread owns the store and the episode and ack endpoints; a second answers status
-//! requests from a snapshot that the first refreshes after every commit. Bad bytes are counted
-//! under a reason and acknowledged as rejected where the sender is known; they never stop the
-//! server.
+//! requests from a snapshot that the first refreshes after every commit; a third answers batch
+//! requests from a read-only view of the durable episodes (`batches.rs`). Bad bytes and bad
+//! requests are counted under a reason (episodes are acknowledged as rejected where the sender
+//! is known); they never stop the server.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -19,6 +20,7 @@ use offcomm_wire::{
     Ack, AckStatus, Control, EnvSpec, Episode, Message, ServerStatus, SourceCount, WireError,
 };
 
+use crate::batches::{serve_batches, BatchService, BatchStats, Served};
 use crate::store::{Appended, Store, StoreOptions};
 
 /// Most episodes that share one sync.
@@ -64,6 +66,8 @@ struct State {
     rejected: BTreeMap<String, u64>,
     /// Acks waiting for the next sync.
     pending: Vec<Ack>,
+    /// Counts changed without a commit (a refused frame): the status snapshot is behind.
+    status_behind: bool,
 }
 
 impl State {
@@ -122,6 +126,7 @@ impl State {
 
     fn reject(&mut self, who: Option<(u32, u64)>, key: &str, why: String) {
         *self.rejected.entry(key.to_string()).or_default() += 1;
+        self.status_behind = true;
         match who {
             Some((actor_id, seq)) => {
                 eprintln!("dataset server: rejected episode {seq} of actor {actor_id}: {why}");
@@ -150,6 +155,9 @@ impl State {
                 .collect(),
             duplicates: self.duplicates,
             rejected: self.rejected.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+            // filled in from the batch thread's counters when a status is answered
+            batches: 0,
+            batch_errors: Vec::new(),
         }
     }
 }
@@ -179,6 +187,7 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
         duplicates: 0,
         rejected: BTreeMap::new(),
         pending: Vec::new(),
+        status_behind: false,
     };
 
     let transport = Transport::new(cfg.transport.clone());
@@ -189,11 +198,21 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
 
     let snapshot = Arc::new(Mutex::new(state.status()));
     let done = Arc::new(AtomicBool::new(false));
+    let durable = Arc::new(AtomicU64::new(state.store.durable_count() as u64));
+    let mut batches = BatchService::new(dir, cfg.dataset.max_batch_size, Served::Durable(durable.clone()));
+    let batch_stats = batches.stats();
     let status_thread = {
         let (snapshot, done, transport) = (snapshot.clone(), done.clone(), transport.clone());
+        let batch_stats = batch_stats.clone();
         std::thread::Builder::new()
             .name("status".into())
-            .spawn(move || serve_status(&transport, &snapshot, &done))?
+            .spawn(move || serve_status(&transport, &snapshot, &batch_stats, &done))?
+    };
+    let batch_thread = {
+        let (done, transport) = (done.clone(), transport.clone());
+        std::thread::Builder::new()
+            .name("batches".into())
+            .spawn(move || serve_batches(&transport, &mut batches, &done))?
     };
 
     let result = (|| -> Result<()> {
@@ -204,6 +223,11 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
             }
             if !state.pending.is_empty() {
                 state.store.sync().context("syncing the dataset")?;
+                // Durable now: the status (and the batch service) may count them before the
+                // actors hear of it, never after.
+                durable.store(state.store.durable_count() as u64, Ordering::Release);
+                *snapshot.lock().unwrap() = state.status();
+                state.status_behind = false;
                 for ack in state.pending.drain(..) {
                     let publisher = match acks.entry(ack.actor_id) {
                         std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
@@ -213,7 +237,9 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
                     };
                     publisher.send(&ack.encode())?;
                 }
+            } else if state.status_behind {
                 *snapshot.lock().unwrap() = state.status();
+                state.status_behind = false;
             }
             let mut stop_msg = false;
             while control
@@ -226,17 +252,39 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
         }
     })();
     done.store(true, Ordering::SeqCst);
-    let synced = state.store.sync().context("syncing the dataset on the way out");
+    let mut status = state.status();
+    // Syncs what is appended and writes the manifest, so `dataset info` need not scan.
+    let closed = state.store.close().context("closing the dataset on the way out");
     let _ = status_thread.join();
+    let batch_result = batch_thread.join();
     result?;
-    synced?;
-    Ok(ServerSummary { status: state.status() })
+    closed?;
+    match batch_result {
+        Ok(r) => r.context("serving batches")?,
+        Err(_) => anyhow::bail!("the batch thread panicked"),
+    }
+    add_batch_stats(&mut status, &batch_stats.lock().unwrap());
+    Ok(ServerSummary { status })
 }
 
-fn serve_status(transport: &Transport, snapshot: &Mutex<ServerStatus>, done: &AtomicBool) -> Result<()> {
+fn add_batch_stats(status: &mut ServerStatus, stats: &BatchStats) {
+    status.batches = stats.served;
+    status.batch_errors = stats.refused.iter().map(|(k, v)| (k.clone(), *v)).collect();
+}
+
+fn serve_status(
+    transport: &Transport,
+    snapshot: &Mutex<ServerStatus>,
+    batch_stats: &Mutex<BatchStats>,
+    done: &AtomicBool,
+) -> Result<()> {
     let mut server = transport.server(topics::STATUS, 1 << 20)?;
     while !done.load(Ordering::SeqCst) {
-        server.serve(WAIT, &mut |_req| snapshot.lock().unwrap().encode())?;
+        server.serve(WAIT, &mut |_req| {
+            let mut status = snapshot.lock().unwrap().clone();
+            add_batch_stats(&mut status, &batch_stats.lock().unwrap());
+            status.encode()
+        })?;
     }
     Ok(())
 }

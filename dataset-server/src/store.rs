@@ -9,6 +9,13 @@
 //! DIR/LOCK              held (flock) by the one `Store` that writes the directory
 //! ```
 //!
+//! A *mixture* is a directory holding only `mixture.json` ([`MixtureManifest`]): a name, the
+//! spec, and a list of member stores, each with the number of its first episodes that belong
+//! to the mixture. [`Dataset::open`] reads a mixture as one dataset (the members' episodes in
+//! member order, sources merged by label) without copying an episode; [`Store::open`] refuses
+//! it (a mixture is read-only). Members are plain stores; member paths are relative to the
+//! mixture directory (absolute ones work too).
+//!
 //! A segment is a 16-byte header, then records, each starting 8-byte aligned:
 //!
 //! ```text
@@ -81,6 +88,9 @@ pub const MAX_SEGMENT_BYTES: u64 = 2 << 30;
 /// Name of the manifest in the store directory.
 pub const MANIFEST: &str = "manifest.json";
 
+/// Name of the manifest of a mixture of stores.
+pub const MIXTURE: &str = "mixture.json";
+
 const MANIFEST_TMP: &str = "manifest.json.tmp";
 const LOCK: &str = "LOCK";
 /// Appends are gathered in a buffer of this size; larger records are written straight through.
@@ -119,6 +129,8 @@ pub enum StoreError {
     Corrupt { path: PathBuf, offset: u64, why: String },
     #[error("the store failed on an earlier io error and takes no more writes: reopen it to recover")]
     Failed,
+    #[error("mixture {path}: {why}")]
+    Mixture { path: PathBuf, why: String },
 }
 
 pub(crate) fn io_err<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> StoreError + 'a {
@@ -724,6 +736,22 @@ impl Index {
         Ok(())
     }
 
+    /// Adds the first `count` entries of `other`, whose segments start at `seg_base` in the
+    /// merged segment list. No duplicate check: the members of a mixture number their episodes
+    /// independently.
+    fn append_from(&mut self, other: &Index, count: usize, seg_base: usize) -> Result<(), StoreError> {
+        let ids = other.sources.iter().map(|s| self.source_id(&s.name)).collect::<Result<Vec<_>, _>>()?;
+        for e in &other.entries[..count] {
+            let source = ids[e.source as usize];
+            let i = self.entries.len() as u32;
+            self.entries.push(Entry { seg: e.seg + seg_base as u32, source, ..*e });
+            let s = &mut self.sources[source as usize];
+            s.return_sum += e.ret as f64;
+            s.episodes.push(i);
+        }
+        Ok(())
+    }
+
     fn entry(&self, index: usize) -> Result<Entry, StoreError> {
         self.entries.get(index).copied().ok_or(StoreError::OutOfRange { index, len: self.entries.len() })
     }
@@ -937,6 +965,12 @@ impl Store {
         if opts.segment_bytes == 0 || opts.segment_bytes > MAX_SEGMENT_BYTES {
             return Err(StoreError::Options {
                 why: format!("segment_bytes {} not in 1..={MAX_SEGMENT_BYTES}", opts.segment_bytes),
+            });
+        }
+        if dir.join(MIXTURE).exists() {
+            return Err(StoreError::Mixture {
+                path: dir.to_path_buf(),
+                why: "a mixture is read-only: write to one of its members, or to a new folder".into(),
             });
         }
         fs::create_dir_all(dir).map_err(io_err("creating", dir))?;
@@ -1298,16 +1332,134 @@ pub struct Dataset {
     damaged: Vec<Damage>,
     tail: Option<TornTail>,
     duplicates: u64,
+    members: Vec<Member>,
+    mixture: Option<String>,
+}
+
+/// One store of a dataset: the whole dataset for a plain store, one member of a mixture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Member {
+    pub dir: PathBuf,
+    /// Index in the dataset of this member's first episode.
+    pub start: usize,
+    pub episodes: usize,
+}
+
+/// `mixture.json`: a dataset made of the first episodes of several stores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MixtureManifest {
+    pub format_version: u16,
+    /// e.g. `Room-expert-expert-medium`.
+    pub name: String,
+    pub spec: EnvSpec,
+    pub members: Vec<MixtureMember>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MixtureMember {
+    /// The member store; relative to the mixture directory unless absolute.
+    pub dir: PathBuf,
+    /// The member's first `episodes` episodes (in file order) belong to the mixture; a member
+    /// that holds fewer now was damaged or replaced, and the mixture refuses to open.
+    pub episodes: u64,
+}
+
+/// The mixture manifest of `dir`, `None` when `dir` is no mixture.
+pub fn read_mixture(dir: &Path) -> Result<Option<MixtureManifest>, StoreError> {
+    let path = dir.join(MIXTURE);
+    let bytes = match fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(io_err("reading", &path)(e)),
+    };
+    let m: MixtureManifest = serde_json::from_slice(&bytes)
+        .map_err(|e| StoreError::Mixture { path: path.clone(), why: format!("unreadable: {e}") })?;
+    if m.format_version != FORMAT_VERSION {
+        return Err(StoreError::Version { path, expected: FORMAT_VERSION, got: m.format_version });
+    }
+    Ok(Some(m))
+}
+
+/// Writes `m` as the mixture manifest of `dir` (temporary file, fsync, rename).
+pub fn write_mixture(dir: &Path, m: &MixtureManifest) -> Result<(), StoreError> {
+    fs::create_dir_all(dir).map_err(io_err("creating", dir))?;
+    let path = dir.join(MIXTURE);
+    let tmp = dir.join("mixture.json.tmp");
+    let mut json = serde_json::to_vec_pretty(m).expect("mixture serializes");
+    json.push(b'\n');
+    let mut f = File::create(&tmp).map_err(io_err("creating", &tmp))?;
+    f.write_all(&json).map_err(io_err("writing", &tmp))?;
+    f.sync_all().map_err(io_err("syncing", &tmp))?;
+    drop(f);
+    fs::rename(&tmp, &path).map_err(io_err("renaming the mixture manifest into", &path))?;
+    sync_dir(dir)
 }
 
 impl Dataset {
+    /// Opens a store, or a mixture of stores (a folder with `mixture.json`), read-only.
     pub fn open(dir: &Path) -> Result<Dataset, StoreError> {
+        match read_mixture(dir)? {
+            Some(m) => Dataset::open_mixture(dir, m),
+            None => Dataset::open_store(dir),
+        }
+    }
+
+    fn open_mixture(dir: &Path, m: MixtureManifest) -> Result<Dataset, StoreError> {
+        let bad = |why: String| StoreError::Mixture { path: dir.to_path_buf(), why };
+        if m.members.is_empty() {
+            return Err(bad("it lists no member".into()));
+        }
+        let mut ds = Dataset {
+            dir: dir.to_path_buf(),
+            spec: m.spec.clone(),
+            segments: Vec::new(),
+            index: Index::default(),
+            damaged: Vec::new(),
+            tail: None,
+            duplicates: 0,
+            members: Vec::new(),
+            mixture: Some(m.name.clone()),
+        };
+        for member in &m.members {
+            let path = dir.join(&member.dir);
+            if read_mixture(&path)?.is_some() {
+                return Err(bad(format!("member {} is itself a mixture", path.display())));
+            }
+            let part = Dataset::open_store(&path)?;
+            if part.spec != m.spec {
+                return Err(StoreError::SpecMismatch {
+                    expected: Box::new(m.spec.clone()),
+                    got: Box::new(part.spec.clone()),
+                });
+            }
+            if (part.len() as u64) < member.episodes {
+                return Err(bad(format!(
+                    "member {} holds {} episodes, the mixture takes its first {}: it was damaged or replaced",
+                    path.display(),
+                    part.len(),
+                    member.episodes
+                )));
+            }
+            let count = member.episodes as usize;
+            let start = ds.index.entries.len();
+            ds.index.append_from(&part.index, count, ds.segments.len())?;
+            ds.segments.extend(part.segments);
+            ds.damaged.extend(part.damaged);
+            ds.tail = ds.tail.or(part.tail);
+            ds.duplicates += part.duplicates;
+            ds.members.push(Member { dir: path, start, episodes: count });
+        }
+        Ok(ds)
+    }
+
+    fn open_store(dir: &Path) -> Result<Dataset, StoreError> {
         let manifest = read_manifest(dir)?;
         let rule = manifest.as_ref().map_or(SpecRule::FromFirst, |m| SpecRule::Known(&m.spec));
         let loaded = load(dir, rule)?;
         // The last segment was scanned through a map that may include a torn tail; map it anew
         // on first read (its records are all below the tail).
         let spec = loaded.spec.ok_or(StoreError::NotAStore { path: dir.to_path_buf() })?;
+        let episodes = loaded.index.entries.len();
         Ok(Dataset {
             dir: dir.to_path_buf(),
             spec,
@@ -1316,11 +1468,28 @@ impl Dataset {
             damaged: loaded.damaged,
             tail: loaded.tail,
             duplicates: loaded.duplicates,
+            members: vec![Member { dir: dir.to_path_buf(), start: 0, episodes }],
+            mixture: None,
         })
     }
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The stores the episodes come from, in order: one for a plain store.
+    pub fn members(&self) -> &[Member] {
+        &self.members
+    }
+
+    /// The member that holds episode `index`.
+    pub fn member_of(&self, index: usize) -> usize {
+        self.members.partition_point(|m| m.start <= index).saturating_sub(1)
+    }
+
+    /// The mixture's name, `None` for a plain store.
+    pub fn mixture(&self) -> Option<&str> {
+        self.mixture.as_deref()
     }
 
     pub fn spec(&self) -> &EnvSpec {

@@ -231,7 +231,11 @@ impl Batch {
         let messages = len(t, w.messages).ok_or_else(over)?;
         let steps = b * t;
         let need = (|| {
-            (obs + state).checked_add(messages)?.checked_add(steps)?.checked_mul(4)?.checked_add(2 * actions)?
+            (obs + state)
+                .checked_add(messages)?
+                .checked_add(steps)?
+                .checked_mul(4)?
+                .checked_add(2 * actions)?
                 .checked_add(avail)?
                 .checked_add(2 * steps)
         })()

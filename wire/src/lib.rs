@@ -15,7 +15,9 @@ mod messages;
 
 pub use batch::{Batch, BatchRequest, SourceWeights};
 pub use episode::{EnvSpec, Episode, EpisodeBuilder, FrameMeta, Step};
-pub use messages::{Ack, AckStatus, Control, EvalResult, ServerStatus, SourceCount, StatusRequest};
+pub use messages::{
+    Ack, AckStatus, BatchError, Control, EvalResult, ServerStatus, SourceCount, StatusRequest,
+};
 
 use serde::{de::DeserializeOwned, Serialize};
 
@@ -29,7 +31,9 @@ pub const MAX_FRAME_BYTES: usize = 256 << 20;
 pub const MAX_HEADER_BYTES: usize = 64 << 10;
 const PREFIX: usize = 12;
 
-/// What a frame holds; the second field of the prefix.
+/// What a frame holds; the second field of the prefix. A new kind takes the next number and
+/// leaves the wire version alone (an older build refuses the unknown kind with a typed error);
+/// a changed layout of an existing kind bumps [`WIRE_VERSION`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u16)]
 pub enum Kind {
@@ -42,6 +46,7 @@ pub enum Kind {
     Weights = 7,
     BatchRequest = 8,
     Batch = 9,
+    BatchError = 10,
 }
 
 impl Kind {
@@ -57,6 +62,7 @@ impl Kind {
             7 => Weights,
             8 => BatchRequest,
             9 => Batch,
+            10 => BatchError,
             _ => return None,
         })
     }

@@ -70,6 +70,12 @@ pub struct ServerStatus {
     pub duplicates: u64,
     /// Episodes refused, with a count per reason.
     pub rejected: Vec<(String, u64)>,
+    /// Batches served to learners.
+    #[serde(default)]
+    pub batches: u64,
+    /// Batch requests refused, with a count per reason.
+    #[serde(default)]
+    pub batch_errors: Vec<(String, u64)>,
 }
 
 impl Message for ServerStatus {
@@ -88,4 +94,19 @@ pub struct EvalResult {
 
 impl Message for EvalResult {
     const KIND: Kind = Kind::EvalResult;
+}
+
+/// Dataset server to learner: the answer to a [`crate::BatchRequest`] it cannot serve (unknown
+/// source, zero or oversized batch, weights that are all zero, an empty dataset). Sending the
+/// same request again gets the same answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BatchError {
+    /// Short key under which the server counts it, e.g. `unknown source`.
+    pub reason: String,
+    /// What was wrong and what to do, in words.
+    pub message: String,
+}
+
+impl Message for BatchError {
+    const KIND: Kind = Kind::BatchError;
 }

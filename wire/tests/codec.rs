@@ -192,8 +192,9 @@ fn small_messages_round_trip_and_refuse_other_kinds() {
 fn batches_pad_to_the_longest_episode_and_round_trip() {
     use offcomm_wire::Batch;
     let (short, long) = (episode(2), episode(5));
-    let b = Batch::from_episodes(&spec(), vec!["expert1".into(), "expert2".into()], &[(0, &short), (1, &long)])
-        .unwrap();
+    let b =
+        Batch::from_episodes(&spec(), vec!["expert1".into(), "expert2".into()], &[(0, &short), (1, &long)])
+            .unwrap();
     assert_eq!((b.batch_size, b.max_steps), (2, 5));
     assert_eq!(b.filled, [1, 1, 0, 0, 0, 1, 1, 1, 1, 1]);
     // The short episode's padded observation rows are zero, its padded avail rows all ones.
