@@ -139,6 +139,7 @@ fn the_server_killed_at_random_moments_loses_no_acknowledged_episode() {
         "seed {seed}: launcher log:\n{log}"
     );
     check_complete(&run.dataset(), n);
+    drop(transport); // this test's own node, so only the run's would be left
     assert_no_leftovers(run.dir.path());
 }
 

@@ -107,16 +107,23 @@ pub fn processes_mentioning(needle: &Path) -> Vec<u32> {
 }
 
 /// Fails if any process of the run in `dir` is still alive (after a short grace for exits
-/// already under way).
+/// already under way), or if the run's transport namespace still holds shared-memory nodes or
+/// services (iceoryx2).
 pub fn assert_no_leftovers(dir: &Path) {
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
         let left = processes_mentioning(dir);
         if left.is_empty() {
-            return;
+            break;
         }
         assert!(Instant::now() < deadline, "processes left behind: {left:?}");
         std::thread::sleep(Duration::from_millis(50));
+    }
+    let resolved = dir.join("out").join("config.toml");
+    if resolved.exists() {
+        let cfg = offcomm_settings::Config::load(&resolved, &[], None).unwrap();
+        let left = offcomm_transport::Transport::new(cfg.transport.clone()).leftovers().unwrap();
+        assert!(left.is_empty(), "namespace {} left behind: {left:?}", cfg.transport.namespace);
     }
 }
 

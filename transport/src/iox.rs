@@ -413,6 +413,34 @@ pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
     Ok(removed)
 }
 
+/// What of `namespace` is still on this machine: its nodes (alive or dead) and its services.
+pub(crate) fn leftovers(namespace: &str) -> Result<Vec<String>> {
+    init_once();
+    let mut left = Vec::new();
+    Node::<Svc>::list(Config::global_config(), |state| {
+        let (what, details) = match &state {
+            NodeState::Alive(v) => ("alive", v.details()),
+            NodeState::Dead(v) => ("dead", v.details()),
+            _ => return CallbackProgression::Continue,
+        };
+        if details.as_ref().is_some_and(|d| d.name().as_str() == namespace) {
+            left.push(format!("{what} node"));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| open_err(namespace, format!("listing nodes: {e:?}")))?;
+    let prefix = format!("{namespace}/");
+    Svc::list(Config::global_config(), |service| {
+        let name = service.static_details.name().as_str();
+        if name.starts_with(&prefix) {
+            left.push(format!("service {name}"));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| open_err(namespace, format!("listing services: {e:?}")))?;
+    Ok(left)
+}
+
 struct IoxPublisher {
     topic: String,
     max_len: usize,

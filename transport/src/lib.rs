@@ -237,4 +237,13 @@ impl Transport {
             TransportKind::Zenoh => Ok(0),
         }
     }
+    /// What this namespace still holds on the machine (iceoryx2: nodes, alive or dead, and
+    /// services), for tests and diagnostics; empty once every process of a run has ended and
+    /// been cleaned up. Always empty on zenoh, which leaves nothing behind a closed session.
+    pub fn leftovers(&self) -> Result<Vec<String>> {
+        match self.cfg.kind {
+            TransportKind::Iceoryx2 => iox::leftovers(&self.cfg.namespace),
+            TransportKind::Zenoh => Ok(Vec::new()),
+        }
+    }
 }
