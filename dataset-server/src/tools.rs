@@ -154,7 +154,9 @@ impl fmt::Display for Info {
         )?;
         let w = self.sources.iter().map(|s| s.name.len()).max().unwrap_or(0).max("source".len());
         writeln!(f, "{:<w$}  {:>10}  {:>12}", "source", "episodes", "mean return")?;
-        for src in &self.sources {
+        let mut by_name: Vec<&SourceInfo> = self.sources.iter().collect();
+        by_name.sort_by(|a, b| a.name.cmp(&b.name));
+        for src in by_name {
             writeln!(f, "{:<w$}  {:>10}  {:>12.4}", src.name, src.episodes, src.mean_return)?;
         }
         if let Some((name, members)) = &self.mixture {
