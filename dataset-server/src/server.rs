@@ -21,7 +21,7 @@ use offcomm_wire::{
 };
 
 use crate::batches::{serve_batches, BatchService, BatchStats, Served};
-use crate::store::{Appended, Store, StoreOptions};
+use crate::store::{Appended, Dataset, Store, StoreOptions};
 
 /// Most episodes that share one sync.
 const GROUP: usize = 256;
@@ -163,9 +163,14 @@ impl State {
 }
 
 /// Runs the dataset server of `cfg` until a `Stop` on the control topic or `stop` (SIGTERM).
+/// A mixture (a folder holding `mixture.json`) is read-only: the server then only serves
+/// batches and status from it, and stores nothing.
 pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
     let spec = cfg.env.build()?.spec();
     let dir = &cfg.dataset.dir;
+    if dir.join(crate::store::MIXTURE).exists() {
+        return serve_only(cfg, &spec, stop);
+    }
     let (store, recovery) = Store::open(
         dir,
         StoreOptions {
@@ -197,23 +202,8 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
     let mut acks: HashMap<u32, Box<dyn Publisher>> = HashMap::new();
 
     let snapshot = Arc::new(Mutex::new(state.status()));
-    let done = Arc::new(AtomicBool::new(false));
     let durable = Arc::new(AtomicU64::new(state.store.durable_count() as u64));
-    let mut batches = BatchService::new(dir, cfg.dataset.max_batch_size, Served::Durable(durable.clone()));
-    let batch_stats = batches.stats();
-    let status_thread = {
-        let (snapshot, done, transport) = (snapshot.clone(), done.clone(), transport.clone());
-        let batch_stats = batch_stats.clone();
-        std::thread::Builder::new()
-            .name("status".into())
-            .spawn(move || serve_status(&transport, &snapshot, &batch_stats, &done))?
-    };
-    let batch_thread = {
-        let (done, transport) = (done.clone(), transport.clone());
-        std::thread::Builder::new()
-            .name("batches".into())
-            .spawn(move || serve_batches(&transport, &mut batches, &done))?
-    };
+    let services = Services::start(&transport, cfg, snapshot.clone(), Served::Durable(durable.clone()))?;
 
     let result = (|| -> Result<()> {
         loop {
@@ -251,19 +241,110 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
             }
         }
     })();
-    done.store(true, Ordering::SeqCst);
     let mut status = state.status();
     // Syncs what is appended and writes the manifest, so `dataset info` need not scan.
     let closed = state.store.close().context("closing the dataset on the way out");
-    let _ = status_thread.join();
-    let batch_result = batch_thread.join();
+    let served = services.finish();
     result?;
     closed?;
-    match batch_result {
-        Ok(r) => r.context("serving batches")?,
-        Err(_) => anyhow::bail!("the batch thread panicked"),
+    add_batch_stats(&mut status, &served?);
+    Ok(ServerSummary { status })
+}
+
+/// The threads that answer requests beside the main loop: status (from a snapshot the main
+/// loop refreshes) and batches.
+struct Services {
+    done: Arc<AtomicBool>,
+    status: std::thread::JoinHandle<Result<()>>,
+    batches: std::thread::JoinHandle<Result<()>>,
+    stats: Arc<Mutex<BatchStats>>,
+}
+
+impl Services {
+    fn start(
+        transport: &Transport,
+        cfg: &Config,
+        snapshot: Arc<Mutex<ServerStatus>>,
+        served: Served,
+    ) -> Result<Services> {
+        let done = Arc::new(AtomicBool::new(false));
+        let mut batches = BatchService::new(&cfg.dataset.dir, cfg.dataset.max_batch_size, served);
+        let stats = batches.stats();
+        let status = {
+            let (done, transport, stats) = (done.clone(), transport.clone(), stats.clone());
+            std::thread::Builder::new()
+                .name("status".into())
+                .spawn(move || serve_status(&transport, &snapshot, &stats, &done))?
+        };
+        let batches = {
+            let (done, transport) = (done.clone(), transport.clone());
+            std::thread::Builder::new()
+                .name("batches".into())
+                .spawn(move || serve_batches(&transport, &mut batches, &done))?
+        };
+        Ok(Services { done, status, batches, stats })
     }
-    add_batch_stats(&mut status, &batch_stats.lock().unwrap());
+
+    /// Stops and joins both threads; returns what the batch service served.
+    fn finish(self) -> Result<BatchStats> {
+        self.done.store(true, Ordering::SeqCst);
+        let _ = self.status.join();
+        match self.batches.join() {
+            Ok(r) => r.context("serving batches")?,
+            Err(_) => anyhow::bail!("the batch thread panicked"),
+        }
+        let stats = self.stats.lock().unwrap().clone();
+        Ok(stats)
+    }
+}
+
+/// Serves batches and status from a read-only dataset (a mixture) until `Stop` or `stop`.
+fn serve_only(cfg: &Config, spec: &EnvSpec, stop: &AtomicBool) -> Result<ServerSummary> {
+    let dir = &cfg.dataset.dir;
+    let ds = Dataset::open(dir).with_context(|| format!("opening the dataset in {}", dir.display()))?;
+    if ds.spec() != spec {
+        anyhow::bail!(
+            "the dataset in {} holds episodes of {:?}, the config's environment is {:?}",
+            dir.display(),
+            ds.spec(),
+            spec
+        );
+    }
+    let status = ServerStatus {
+        episodes: ds.len() as u64,
+        target: ds.len() as u64,
+        sources: ds
+            .sources()
+            .map(|s| SourceCount {
+                mean_return: s.mean_return(),
+                source: s.name.to_string(),
+                episodes: s.episodes,
+            })
+            .collect(),
+        duplicates: 0,
+        rejected: Vec::new(),
+        batches: 0,
+        batch_errors: Vec::new(),
+    };
+    drop(ds);
+    eprintln!("dataset server: {} is read-only (a mixture): serving batches only", dir.display());
+    let transport = Transport::new(cfg.transport.clone());
+    let mut control = transport.subscriber(topics::CONTROL, topics::control_opts())?;
+    let snapshot = Arc::new(Mutex::new(status));
+    let services = Services::start(&transport, cfg, snapshot.clone(), Served::All)?;
+    let result = (|| -> Result<()> {
+        loop {
+            let mut stop_msg = false;
+            control.recv(WAIT, &mut |b| stop_msg |= Control::decode(b) == Ok(Control::Stop))?;
+            if stop_msg || stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+        }
+    })();
+    let served = services.finish();
+    result?;
+    let mut status = snapshot.lock().unwrap().clone();
+    add_batch_stats(&mut status, &served?);
     Ok(ServerSummary { status })
 }
 

@@ -374,3 +374,48 @@ fn mix_mask_and_export_through_the_cli() {
         "{out:?}"
     );
 }
+
+#[test]
+fn a_mixture_is_served_read_only() {
+    let run = Run::new(&room(20, "[actors]\ncount = 2\n"));
+    assert_success(&run.run("collect", &[], LIMIT));
+    let mix = run.dir.path().join("mix");
+    let ds = run.dataset();
+    let out = dataset_cmd(&[
+        "mix",
+        ds.to_str().unwrap(),
+        "--out",
+        mix.to_str().unwrap(),
+        "--name",
+        "m",
+        "--take",
+        "12",
+    ]);
+    assert_success(&out);
+    let dir_key = format!("dataset.dir=\"{}\"", mix.display());
+    let server = run.spawn("server", &["--set", &dir_key]);
+    let transport = Transport::new(config(&run).transport.as_peer());
+    let mut status = transport.client(topics::STATUS, 1 << 20).unwrap();
+    let deadline = Instant::now() + LIMIT;
+    let s = loop {
+        if let Some(s) = query(status.as_mut()) {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the server never answered");
+    };
+    assert_eq!(s.episodes, 12, "the mixture's episodes: {s:?}");
+    let mut batches = transport.client(topics::BATCHES, topics::BATCH_MAX_LEN).unwrap();
+    let req = BatchRequest { batch_size: 8, weights: SourceWeights::Proportional, seed: 1, index: 0 };
+    let batch = Batch::decode(&batches.request(&req.encode(), LIMIT).unwrap()).unwrap();
+    assert_eq!(batch.batch_size, 8);
+    let mixture = Dataset::open(&mix).unwrap();
+    let members: BTreeSet<(u32, u64)> =
+        (0..mixture.len()).map(|i| mixture.meta(i).unwrap()).map(|m| (m.actor_id, m.seq)).collect();
+    assert!(batch.ids.iter().all(|id| members.contains(id)), "only the mixture's episodes: {:?}", batch.ids);
+    drop((status, batches, transport));
+    kill(server.id(), libc::SIGTERM);
+    let out = wait_output(server, LIMIT);
+    assert_success(&out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("read-only"), "{out:?}");
+    assert_no_leftovers(run.dir.path());
+}
