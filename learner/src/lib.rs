@@ -1,38 +1,82 @@
 //! The learner: MHCI heads, fusion and ICQ with tch (libtorch).
 //!
-//! Only this crate links libtorch. The networks and losses are being built (see the issue
-//! tracker); what is here is the per-process libtorch set-up every learner and policy runner
-//! goes through.
+//! Only this crate links libtorch. Following `shared/design/algorithms.md`:
+//!
+//! - networks, one file each: [`agent`] (the recurrent policy), [`critic`] (ICQ's per-agent
+//!   critic), [`mixer`] (the linear state-conditioned mixer), [`comm`] (MHCI's heads,
+//!   classifier and fusion, and the baselines');
+//! - [`losses`]: TD(lambda), the softmax over the batch, the policy with its epsilon floor;
+//! - [`trainer`]: one [`Trainer`] step trains the communication, the policy and the critic;
+//! - [`policy`]: the [`Policy`] runner actors use, pure inference;
+//! - [`config`]: [`LearnerConfig`], the `[learner]` section.
+//!
+//! Every process calls [`init_torch`] (the trainer and the policy runner do) before tensor work.
 
-use anyhow::{bail, Result};
+pub mod agent;
+pub mod comm;
+pub mod config;
+pub mod critic;
+mod inputs;
+mod layers;
+pub mod losses;
+pub mod mixer;
+mod optim;
+pub mod policy;
+pub mod synthetic;
+pub mod trainer;
+
+use std::path::PathBuf;
+
 use tch::Device;
+
+pub use config::{CommMethod, Fusion, LearnerConfig};
+pub use policy::Policy;
+pub use trainer::{HeadCounts, StepStats, Trainer};
+
+/// What can go wrong in the learner; messages name the key, field or file.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error("learner.{key}: {why}")]
+    Config { key: String, why: String },
+    #[error("bad batch: {0}")]
+    Batch(String),
+    #[error("{0}")]
+    Weights(String),
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}
 
 /// Sets libtorch's thread count (one per process unless configured, so actors and learner
 /// never oversubscribe the cores) and resolves `device` (`"cpu"`, `"cuda"`, `"cuda:N"`).
 /// Call before any tensor work.
-pub fn init_torch(threads: usize, device: &str) -> Result<Device> {
+pub fn init_torch(threads: usize, device: &str) -> Result<Device, LearnerError> {
+    let bad = |why: String| Err(LearnerError::Config { key: "device".into(), why });
     if threads == 0 {
-        bail!("learner.threads must be at least 1");
+        return Err(LearnerError::Config { key: "threads".into(), why: "must be at least 1".into() });
     }
-    tch::set_num_threads(threads as i32);
+    if tch::get_num_threads() != threads as i32 {
+        tch::set_num_threads(threads as i32);
+    }
     match device {
         "cpu" => Ok(Device::Cpu),
         "cuda" | "cuda:0" if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
         d if d.starts_with("cuda") => {
-            let index: usize = d
-                .strip_prefix("cuda:")
-                .unwrap_or("0")
-                .parse()
-                .map_err(|_| anyhow::anyhow!("device `{d}`: expected cpu, cuda or cuda:N"))?;
+            let Ok(index) = d.strip_prefix("cuda:").unwrap_or("0").parse::<usize>() else {
+                return bad(format!("`{d}`: expected cpu, cuda or cuda:N"));
+            };
             if index >= tch::Cuda::device_count() as usize {
-                bail!(
-                    "device `{d}`: libtorch sees {} CUDA device(s); use device = \"cpu\"",
+                return bad(format!(
+                    "`{d}`: libtorch sees {} CUDA device(s); use device = \"cpu\"",
                     tch::Cuda::device_count()
-                );
+                ));
             }
             Ok(Device::Cuda(index))
         }
-        d => bail!("device `{d}`: expected cpu, cuda or cuda:N"),
+        d => bad(format!("`{d}`: expected cpu, cuda or cuda:N")),
     }
 }
 
