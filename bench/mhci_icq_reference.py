@@ -66,7 +66,7 @@ class Comm(nn.Module):
         self.heads = nn.ModuleList([two_layer(COMM_HIDDEN, COMM_HIDDEN, N * COMM) for _ in range(HEADS)])
         self.extra = two_layer(COMM_HIDDEN, COMM_HIDDEN, N * COMM)
         self.query = two_layer(OBS + N, COMM_HIDDEN, HEADS * KEY_DIM)
-        self.key = two_layer(N * COMM, COMM_HIDDEN, KEY_DIM)
+        self.key = two_layer(COMM, COMM_HIDDEN, KEY_DIM)
         bound = 1.0 / ((HEADS + 1) * COMM) ** 0.5
         self.fusion = nn.Parameter(torch.empty(COMM, (HEADS + 1) * COMM).uniform_(-bound, bound))
 
@@ -80,7 +80,9 @@ class Comm(nn.Module):
 
     def probs(self, x, messages):
         q = self.query(x).view(*x.shape[:-1], HEADS, KEY_DIM)
-        k = self.key(messages.flatten(-2))
+        # Each receiver's p-vector alike, by direction, averaged (as learner/src/comm.rs).
+        norm = messages.square().sum(-1, keepdim=True).sqrt()
+        k = self.key(messages / (norm + 1e-6)).mean(-2)
         return torch.softmax((q * k.unsqueeze(-2)).sum(-1), -1)
 
 

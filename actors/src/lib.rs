@@ -14,7 +14,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use offcomm_envs::{make_source, run_episode, Env, Source};
+pub mod learned;
+
+use offcomm_envs::{make_source, run_episode, try_run_episode, Env, Source};
 use offcomm_settings::{topics, Config};
 use offcomm_transport::{Publisher, Subscriber, Transport};
 use offcomm_wire::{Ack, AckStatus, Control, Message};
@@ -86,7 +88,7 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
     }
     let mut env: Box<dyn Env> = cfg.env.build()?;
     let mut sources: Vec<Box<dyn Source>> =
-        cfg.collect.sources.iter().map(|s| make_source(s, &cfg.env)).collect::<Result<_, _>>()?;
+        cfg.collect.sources.iter().map(|s| build_source(cfg, s)).collect::<Result<_>>()?;
     let resend = Duration::from_millis(cfg.actors.resend_ms);
 
     let mut todo = assigned(id, count, cfg.collect.episodes).peekable();
@@ -101,7 +103,12 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
             let which = (k % sources.len() as u64) as usize;
             let source = sources[which].as_mut();
             let seed = episode_seed(cfg.collect.seed, k);
-            let frame = run_episode(env.as_mut(), source, seed, id, k).encode();
+            let frame = if cfg.collect.sources[which] == MEDIUM {
+                // A learned policy's output is not trusted: a bad episode is an error, not a panic.
+                try_run_episode(env.as_mut(), source, seed, id, k)?.encode()
+            } else {
+                run_episode(env.as_mut(), source, seed, id, k).encode()
+            };
             episodes.send(&frame).context("sending an episode")?;
             window.insert(k, InFlight { frame, sent: Instant::now() });
         }
@@ -156,8 +163,22 @@ fn handle_ack(bytes: &[u8], id: u32, window: &mut BTreeMap<u64, InFlight>, s: &m
     }
 }
 
+/// The source name of a trained policy's episodes (`collect.policy` names its weights).
+pub const MEDIUM: &str = "medium";
+
+/// A behaviour source of `cfg` by name: the environment's own, or `medium`.
+pub fn build_source(cfg: &Config, name: &str) -> Result<Box<dyn Source>> {
+    if name == MEDIUM {
+        let path = cfg.collect.policy.as_ref().context("the `medium` source needs collect.policy")?;
+        let weights = learned::read_policy_file(path)?;
+        let spec = cfg.env.build()?.spec();
+        return Ok(Box::new(learned::LearnedSource::new(&weights, &spec, MEDIUM)?));
+    }
+    Ok(make_source(name, &cfg.env)?)
+}
+
 /// True once a `Stop` was published on the control topic.
-fn stopped(control: &mut dyn Subscriber) -> Result<bool> {
+pub(crate) fn stopped(control: &mut dyn Subscriber) -> Result<bool> {
     let mut stop = false;
     while control.recv(Duration::ZERO, &mut |b| stop |= Control::decode(b) == Ok(Control::Stop))? {}
     Ok(stop)

@@ -49,6 +49,12 @@ pub trait Env: Send {
     fn deliver(&self, sent: &[f32], received: &mut [f32]);
     /// Applies one action per agent. Stepping after the episode ended is a bug and panics.
     fn step(&mut self, actions: &[u16]) -> StepOutcome;
+    /// Whether the episode so far is a success in the environment's own terms (Room: every
+    /// goal reached; the StarCraft-like maps: won), for evaluation; `None` where the
+    /// environment has no such notion (the imaginary game scores by its return alone).
+    fn success(&self) -> Option<bool> {
+        None
+    }
 }
 
 /// What one step did.

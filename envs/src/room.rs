@@ -368,6 +368,10 @@ impl Env for Room {
         received.copy_from_slice(sent);
     }
 
+    fn success(&self) -> Option<bool> {
+        Some(self.n_reached == self.reached.len())
+    }
+
     fn step(&mut self, actions: &[u16]) -> StepOutcome {
         assert!(!self.done, "step after the episode ended: reset first");
         let RoomLayout { agents: n, width: w, height: h } = self.layout;

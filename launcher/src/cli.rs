@@ -26,15 +26,22 @@ pub struct RunArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Run the whole pipeline of a config: dataset server, actors (and the learner once it
-    /// lands), with progress, until the configured work is done.
+    /// Run the whole pipeline of a config: collect its dataset (what is missing of it), then
+    /// train on it with evaluation, and print the scores.
     Run(RunArgs),
     /// Collect the config's dataset: dataset server and actors only.
     Collect(RunArgs),
-    /// Train on a stored dataset (not available yet: the learner is being built).
+    /// Train on the config's stored dataset: dataset server, learner and evaluation actors;
+    /// resumes from the run's checkpoint if there is one.
     Train(RunArgs),
-    /// Evaluate trained weights in the environment (not available yet).
-    Eval(RunArgs),
+    /// Evaluate a policy file in the environment on the held-out evaluation seeds.
+    Eval {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Policy file [default: <out>/learner/policy.bin].
+        #[arg(long)]
+        policy: Option<PathBuf>,
+    },
     /// Run the dataset server of a config by hand (the launcher starts it for you).
     Server(RunArgs),
     /// Run one actor of a config by hand (the launcher starts them for you).
@@ -42,6 +49,16 @@ pub enum Command {
         #[command(flatten)]
         run: RunArgs,
         /// Index of this actor, below actors.count.
+        #[arg(long)]
+        id: u32,
+    },
+    /// Run the learner of a config by hand (the launcher starts it for you).
+    Learner(RunArgs),
+    /// Run one evaluation actor of a config by hand (the launcher starts them for you).
+    Evaluator {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Index of this evaluation actor, below eval.actors.
         #[arg(long)]
         id: u32,
     },

@@ -33,6 +33,10 @@ pub fn collect(cfg: &Config) -> Result<i32> {
         .write_resolved()
         .with_context(|| format!("writing the resolved config into {}", cfg.out_dir().display()))?;
     eprintln!("offcomm: run folder {} (resolved config: {})", cfg.out_dir().display(), config_path.display());
+    if cfg.collect.sources.iter().any(|s| s == offcomm_actors::MEDIUM) {
+        // Checked here, once, rather than by every actor as it starts.
+        offcomm_actors::build_source(cfg, offcomm_actors::MEDIUM).context("the `medium` source")?;
+    }
     let transport = Transport::new(cfg.transport.as_peer());
     transport.cleanup_dead().context("removing what dead processes left in shared memory")?;
 
@@ -71,15 +75,8 @@ pub fn collect(cfg: &Config) -> Result<i32> {
                 describe(st),
                 server.restarts + 1
             ));
-            transport.cleanup_dead()?;
-            server = spawn(Role::Server, &config_path, server.restarts + 1)?;
-            status = transport.client(topics::STATUS, 1 << 20)?;
-            if let Err(e) = wait_ready(&mut server, status.as_mut(), stop) {
-                // A server that died again before it was ready counts as one more restart
-                // (the next turn of the loop reaps it); anything else ends the run.
-                if server.poll()?.is_none() && !stop.load(Ordering::SeqCst) {
-                    break Outcome::Failed(format!("{e:#}"));
-                }
+            if let Err(e) = restart_server(&transport, &config_path, &mut server, &mut status, stop)? {
+                break Outcome::Failed(e);
             }
             continue;
         }
@@ -160,6 +157,27 @@ pub fn collect(cfg: &Config) -> Result<i32> {
     }
 }
 
+/// Starts the dataset server again after it died, and waits until it is ready. The inner
+/// error ends the run; a server that died again before it was ready is not one (the watch
+/// loop reaps it and counts one more restart).
+fn restart_server(
+    transport: &Transport,
+    config: &std::path::Path,
+    server: &mut Proc,
+    status: &mut Box<dyn Client>,
+    stop: &AtomicBool,
+) -> Result<Result<(), String>> {
+    transport.cleanup_dead()?;
+    *server = spawn(Role::Server, config, server.restarts + 1)?;
+    *status = transport.client(topics::STATUS, 1 << 20)?;
+    if let Err(e) = wait_ready(server, status.as_mut(), stop) {
+        if server.poll()?.is_none() && !stop.load(Ordering::SeqCst) {
+            return Ok(Err(format!("{e:#}")));
+        }
+    }
+    Ok(Ok(()))
+}
+
 /// Waits until the server answers a status request (its readiness signal).
 fn wait_ready(server: &mut Proc, status: &mut dyn Client, stop: &AtomicBool) -> Result<()> {
     let deadline = Instant::now() + READY_TIMEOUT;
@@ -220,4 +238,133 @@ impl Progress {
     fn finish(&self) {
         self.bar.finish_and_clear();
     }
+}
+
+/// `offcomm train`: the dataset server over the stored dataset, the evaluation actors and the
+/// learner; restarts any of them that dies (bounded; a restarted learner resumes from its
+/// checkpoint), and prints the scores at the end.
+pub fn train(cfg: &Config) -> Result<i32> {
+    let stop = signals::install();
+    let dir = &cfg.dataset.dir;
+    let stored = offcomm_dataset::tools::info(dir).with_context(|| {
+        format!("no dataset to train on in {}: run `offcomm collect` with this config first", dir.display())
+    })?;
+    if stored.episodes == 0 {
+        bail!("the dataset in {} is empty: run `offcomm collect` with this config first", dir.display());
+    }
+    let config_path = cfg
+        .write_resolved()
+        .with_context(|| format!("writing the resolved config into {}", cfg.out_dir().display()))?;
+    let transport = Transport::new(cfg.transport.as_peer());
+    transport.cleanup_dead().context("removing what dead processes left in shared memory")?;
+    let lc = &cfg.learner;
+    eprintln!(
+        "offcomm: training {:?} (fusion {:?}) with ICQ for {} steps on {} episodes of {}, {} evaluation actor{}",
+        lc.method,
+        lc.fusion,
+        lc.steps,
+        stored.episodes,
+        dir.display(),
+        cfg.eval.actors,
+        if cfg.eval.actors == 1 { "" } else { "s" },
+    );
+    let mut server = spawn(Role::Server, &config_path, 0)?;
+    let mut status = transport.client(topics::STATUS, 1 << 20)?;
+    wait_ready(&mut server, status.as_mut(), stop)?;
+    let mut procs: Vec<Proc> = (0..cfg.eval.actors as u32)
+        .map(|i| spawn(Role::Evaluator(i), &config_path, 0))
+        .collect::<Result<_>>()?;
+    procs.push(spawn(Role::Learner, &config_path, 0)?);
+    let max_restarts = cfg.actors.max_restarts;
+    let outcome = loop {
+        if stop.load(Ordering::SeqCst) {
+            break Outcome::Interrupted;
+        }
+        if let Some(st) = server.poll()? {
+            if server.restarts >= cfg.dataset.max_restarts {
+                break Outcome::Failed(format!(
+                    "the dataset server died {} times; last: {}",
+                    server.restarts + 1,
+                    describe(st)
+                ));
+            }
+            eprintln!("offcomm: dataset server died ({}); restarting it", describe(st));
+            if let Err(e) = restart_server(&transport, &config_path, &mut server, &mut status, stop)? {
+                break Outcome::Failed(e);
+            }
+            continue;
+        }
+        let mut end = None;
+        for p in procs.iter_mut() {
+            match p.poll()? {
+                Some(st) if st.success() && p.role == Role::Learner => end = Some(Outcome::Done),
+                Some(st) if !st.success() => {
+                    if p.restarts >= max_restarts {
+                        end = Some(Outcome::Failed(format!(
+                            "{} died {} times; last: {}",
+                            p.role,
+                            p.restarts + 1,
+                            describe(st)
+                        )));
+                        break;
+                    }
+                    let resume =
+                        if p.role == Role::Learner { "; it resumes from its checkpoint" } else { "" };
+                    eprintln!(
+                        "offcomm: {} died ({}); restarting it ({}/{max_restarts}){resume}",
+                        p.role,
+                        describe(st),
+                        p.restarts + 1
+                    );
+                    transport.cleanup_dead()?;
+                    *p = spawn(p.role.clone(), &config_path, p.restarts + 1)?;
+                }
+                _ => {}
+            }
+        }
+        if let Some(o) = end {
+            break o;
+        }
+        std::thread::sleep(TICK);
+    };
+    let _ = offcomm_actors::publish_stop(&transport);
+    for p in procs.iter_mut() {
+        let _ = p.stop(GRACE);
+    }
+    let _ = server.stop(GRACE)?;
+    transport.cleanup_dead()?;
+    match outcome {
+        Outcome::Done => {
+            print!("{}", crate::scores::table(cfg)?);
+            Ok(0)
+        }
+        Outcome::Interrupted => {
+            eprintln!("offcomm: interrupted; every process stopped; `offcomm train` with this config resumes from the checkpoint");
+            Ok(130)
+        }
+        Outcome::Failed(why) => bail!("{why}; every process stopped"),
+    }
+}
+
+/// `offcomm eval`: a policy file scored in this process on `eval.episodes` held-out seeds.
+pub fn eval(cfg: &Config, policy: Option<&std::path::Path>) -> Result<i32> {
+    let default = offcomm_learner::run::learner_dir(cfg).join("policy.bin");
+    let path = policy.unwrap_or(&default);
+    let weights = offcomm_actors::learned::read_policy_file(path)?;
+    let mut env = cfg.env.build()?;
+    let spec = env.spec();
+    let mut p = offcomm_actors::learned::policy_from(&weights, &spec, 0)?;
+    p.set_greedy(cfg.eval.greedy);
+    let (n, mean, wins) =
+        offcomm_actors::learned::evaluate(env.as_mut(), &mut p, cfg.eval.seed, 0..cfg.eval.episodes)?;
+    let success =
+        wins.map_or(String::new(), |w| format!(", success {:.1}% ({w}/{n})", 100.0 * w as f64 / n as f64));
+    println!(
+        "{}: weights of step {} on {} ({n} held-out episodes{}): mean return {mean:.3}{success}",
+        path.display(),
+        weights.version,
+        spec.name,
+        if cfg.eval.greedy { ", greedy" } else { "" }
+    );
+    Ok(0)
 }

@@ -3,6 +3,7 @@
 
 pub mod cli;
 mod launch;
+mod scores;
 pub mod signals;
 pub mod supervise;
 
@@ -33,7 +34,30 @@ fn load(args: &RunArgs) -> Result<Config> {
 /// Runs one command; returns the process exit code.
 pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
-        Command::Run(args) | Command::Collect(args) => launch::collect(&load(&args)?),
+        Command::Collect(args) => launch::collect(&load(&args)?),
+        Command::Run(args) => {
+            let cfg = load(&args)?;
+            match launch::collect(&cfg)? {
+                0 => launch::train(&cfg),
+                code => Ok(code),
+            }
+        }
+        Command::Train(args) => launch::train(&load(&args)?),
+        Command::Eval { run, policy } => launch::eval(&load(&run)?, policy.as_deref()),
+        Command::Learner(args) => {
+            let cfg = load(&args)?;
+            let stop = signals::install();
+            let s = offcomm_learner::run::run_learner(&cfg, stop)?;
+            eprintln!("learner: {} steps done, outputs in {}", s.steps, s.dir.display());
+            Ok(0)
+        }
+        Command::Evaluator { run, id } => {
+            let cfg = load(&run)?;
+            let stop = signals::install();
+            offcomm_actors::learned::run_evaluator(&cfg, id, stop)
+                .with_context(|| format!("evaluation actor {id}"))?;
+            Ok(0)
+        }
         Command::Server(args) => {
             let cfg = load(&args)?;
             let stop = signals::install();
@@ -55,9 +79,6 @@ pub fn run(cli: Cli) -> Result<i32> {
             let report = offcomm_dataset::tools::verify(&dir).with_context(|| at(&dir))?;
             print!("{report}");
             Ok(if report.is_ok() { 0 } else { 2 })
-        }
-        Command::Train(_) | Command::Eval(_) => {
-            bail!("training and evaluation are not available yet: the learner is still being built (see the issue tracker); `offcomm collect` works")
         }
         Command::Dataset(DatasetCommand::Export { dir, out }) => {
             let report = offcomm_dataset::tools::export(&dir, &out)

@@ -13,6 +13,8 @@ use anyhow::{Context, Result};
 pub enum Role {
     Server,
     Actor(u32),
+    Learner,
+    Evaluator(u32),
 }
 
 impl std::fmt::Display for Role {
@@ -20,6 +22,8 @@ impl std::fmt::Display for Role {
         match self {
             Role::Server => write!(f, "dataset server"),
             Role::Actor(i) => write!(f, "actor {i}"),
+            Role::Learner => write!(f, "learner"),
+            Role::Evaluator(i) => write!(f, "evaluation actor {i}"),
         }
     }
 }
@@ -33,7 +37,7 @@ pub struct Proc {
     pub exited: Option<ExitStatus>,
 }
 
-/// Starts `role` as `<this exe> server|actor <config>`, in its own process group (a Ctrl-C in
+/// Starts `role` as `<this exe> server|actor|learner|evaluator <config>`, in its own process group (a Ctrl-C in
 /// the terminal reaches only the launcher, which stops children in order) and with a parent
 /// death signal, so children never outlive a killed launcher.
 pub fn spawn(role: Role, config: &Path, restarts: u32) -> Result<Proc> {
@@ -42,6 +46,8 @@ pub fn spawn(role: Role, config: &Path, restarts: u32) -> Result<Proc> {
     match &role {
         Role::Server => cmd.arg("server").arg(config),
         Role::Actor(i) => cmd.arg("actor").arg(config).arg("--id").arg(i.to_string()),
+        Role::Learner => cmd.arg("learner").arg(config),
+        Role::Evaluator(i) => cmd.arg("evaluator").arg(config).arg("--id").arg(i.to_string()),
     };
     cmd.stdin(Stdio::null()).process_group(0);
     // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.

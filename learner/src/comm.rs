@@ -79,9 +79,15 @@ impl Classifier {
         shape.pop();
         shape.extend([self.heads, self.key_dim]);
         let query = self.query.forward(x).view(&shape[..]); // (.., k, d)
-        let key = self.key.forward(&messages.flatten(-2, -1)); // (.., d)
-                                                               // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
-                                                               // is far too small for BLAS.
+                                                            // The key reads each of the n p-vectors of the message alike (shared weights, averaged
+                                                            // over receivers) and only its direction: a protocol is a property of the sender's
+                                                            // encoding, not of the receiver or of the value sent. Raw, Room's messages (10 (1 + x)
+                                                            // in one receiver's slot) let the classifier route by column and receiver instead, and
+                                                            // the heads then split every source between them (see the learner's Room test).
+        let norm = messages.square().sum_dim_intlist(-1, true, Kind::Float).sqrt();
+        let key = self.key.forward(&(messages / (norm + 1e-6))).mean_dim(-2, false, Kind::Float); // (.., d)
+                                                                                                  // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
+                                                                                                  // is far too small for BLAS.
         let scores = (query * key.unsqueeze(-2)).sum_dim_intlist(-1, false, Kind::Float);
         scores.softmax(-1, Kind::Float)
     }
@@ -119,7 +125,7 @@ impl Comm {
             (fused && cfg.fusion == Fusion::Learned).then(|| TwoLayer::new(&(vb / "extra"), h, h, n * p));
         let classifier = (cfg.method == CommMethod::Mhci).then(|| Classifier {
             query: TwoLayer::new(&(vb / "query"), cfg.in_dim, h, k * cfg.key_dim),
-            key: TwoLayer::new(&(vb / "key"), n * p, h, cfg.key_dim),
+            key: TwoLayer::new(&(vb / "key"), p, h, cfg.key_dim),
             heads: k as i64,
             key_dim: cfg.key_dim as i64,
         });

@@ -14,14 +14,19 @@
 
 pub mod agent;
 pub mod comm;
-pub mod config;
+/// The `[learner]` section, defined with the rest of the config in `offcomm-settings`.
+pub mod config {
+    pub use offcomm_settings::learner::*;
+}
 pub mod critic;
+pub mod curve;
 mod inputs;
 mod layers;
 pub mod losses;
 pub mod mixer;
 mod optim;
 pub mod policy;
+pub mod run;
 pub mod synthetic;
 pub mod trainer;
 
@@ -48,6 +53,12 @@ pub enum LearnerError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+}
+
+impl From<config::LearnerKeyError> for LearnerError {
+    fn from(e: config::LearnerKeyError) -> Self {
+        LearnerError::Config { key: e.key, why: e.why }
+    }
 }
 
 /// Sets libtorch's thread count (one per process unless configured, so actors and learner

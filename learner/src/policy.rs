@@ -134,6 +134,7 @@ pub struct Policy {
     rng: ChaCha8Rng,
     greedy: bool,
     device: Device,
+    width: usize,
 }
 
 impl Policy {
@@ -159,6 +160,7 @@ impl Policy {
             rng: ChaCha8Rng::seed_from_u64(seed),
             greedy: false,
             device,
+            width: cfg.received_width(spec),
         };
         p.reset();
         Ok(p)
@@ -181,32 +183,59 @@ impl Policy {
         self.last_action = Tensor::zeros([n, self.nets.n_actions], (Kind::Float, self.device));
     }
 
-    /// One step: observations (n x obs_dim) and availability (n x n_actions, 1 = available) ->
-    /// the messages sent, `messages[i][j]` from i to j (n x n x width, row-major), and one
-    /// action per agent.
+    /// Reseeds the sampling of actions (an episode's own seed makes it reproducible).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// Floats per message this policy sends (p, or the trunk width for the `hidden` fusion).
+    pub fn message_width(&self) -> usize {
+        self.width
+    }
+
+    /// One step, messages delivered as sent: [`Policy::communicate`] then [`Policy::act_on`].
     pub fn act(&mut self, obs: &[f32], avail: &[u8]) -> Result<(Vec<f32>, Vec<u16>), LearnerError> {
+        let messages = self.communicate(obs)?;
+        let actions = self.act_on(obs, &messages, avail)?;
+        Ok((messages, actions))
+    }
+
+    /// The messages every agent sends from its observation (n x obs_dim): `messages[i][j]`
+    /// from i to j, n x n x [`Policy::message_width`], row-major.
+    pub fn communicate(&mut self, obs: &[f32]) -> Result<Vec<f32>, LearnerError> {
+        let obs = self.obs_tensor(obs)?;
+        let sent = tch::no_grad(|| {
+            let ids = Tensor::eye(self.nets.n, (Kind::Float, self.device));
+            let x = self.nets.comm_input(&obs, &ids, &self.h);
+            self.nets.comm.sent(&self.nets.comm.forward(&x))
+        });
+        Ok(Vec::<f32>::try_from(sent.to_device(Device::Cpu).flatten(0, -1))?)
+    }
+
+    /// One action per agent from its observation, the messages that reached it (`received`,
+    /// the layout of [`Policy::communicate`]'s, zero where the environment did not deliver)
+    /// and availability (n x n_actions, 1 = available); advances the recurrent state.
+    pub fn act_on(&mut self, obs: &[f32], received: &[f32], avail: &[u8]) -> Result<Vec<u16>, LearnerError> {
         let (n, a) = (self.nets.n, self.nets.n_actions);
-        let o = self.spec.obs_dim as i64;
-        if obs.len() as i64 != n * o || avail.len() as i64 != n * a {
+        let w = self.width as i64;
+        if avail.len() as i64 != n * a || received.len() as i64 != n * n * w {
             return Err(LearnerError::Batch(format!(
-                "act: {} observation and {} availability values, the policy needs {} and {}",
-                obs.len(),
+                "act: {} message and {} availability values, the policy needs {} and {}",
+                received.len(),
                 avail.len(),
-                n * o,
+                n * n * w,
                 n * a
             )));
         }
-        let (sent, pi) = tch::no_grad(|| {
-            let obs = Tensor::from_slice(obs).view([n, o]).to_device(self.device);
+        let obs = self.obs_tensor(obs)?;
+        let pi = tch::no_grad(|| {
+            let received = Tensor::from_slice(received).view([n, n, w]).to_device(self.device);
             let avail: Vec<f32> = avail.iter().map(|&x| x as f32).collect();
             let avail = Tensor::from_slice(&avail).view([n, a]).to_device(self.device);
             let ids = Tensor::eye(n, (Kind::Float, self.device));
-            let x = self.nets.comm_input(&obs, &ids, &self.h);
-            let sent = self.nets.comm.sent(&self.nets.comm.forward(&x));
-            let input = agent_input(&obs, &self.last_action, &ids, &sent);
+            let input = agent_input(&obs, &self.last_action, &ids, &received);
             self.h = self.nets.agent.recur(&self.nets.agent.project(&input), &self.h);
-            let pi = crate::losses::policy(&self.nets.agent.logits(&self.h), &avail, 0.0);
-            (sent, pi)
+            crate::losses::policy(&self.nets.agent.logits(&self.h), &avail, 0.0)
         });
         let pi = Vec::<f32>::try_from(pi.to_device(Device::Cpu).flatten(0, -1))?;
         let actions: Vec<u16> = pi
@@ -216,8 +245,22 @@ impl Policy {
         let act =
             Tensor::from_slice(&actions.iter().map(|&x| x as i64).collect::<Vec<_>>()).to_device(self.device);
         self.last_action = act.one_hot(a).to_kind(Kind::Float);
-        let messages = Vec::<f32>::try_from(sent.to_device(Device::Cpu).flatten(0, -1))?;
-        Ok((messages, actions))
+        Ok(actions)
+    }
+
+    fn obs_tensor(&self, obs: &[f32]) -> Result<Tensor, LearnerError> {
+        let (n, o) = (self.nets.n, self.spec.obs_dim as i64);
+        if obs.len() as i64 != n * o {
+            return Err(LearnerError::Batch(format!(
+                "act: {} observation values, the policy needs {}",
+                obs.len(),
+                n * o
+            )));
+        }
+        if let Some(i) = obs.iter().position(|x| !x.is_finite()) {
+            return Err(LearnerError::Batch(format!("act: observation value {i} is not finite")));
+        }
+        Ok(Tensor::from_slice(obs).view([n, o]).to_device(self.device))
     }
 }
 

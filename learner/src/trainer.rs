@@ -828,3 +828,45 @@ mod tests {
         assert!(out.status.success() && text.contains("the same losses"), "{text}");
     }
 }
+
+#[cfg(test)]
+mod profile {
+    use super::*;
+    use std::time::Instant;
+
+    /// Where a step's time goes (`cargo test --release -p offcomm-learner profile -- --ignored
+    /// --nocapture`); not a test of anything.
+    #[test]
+    #[ignore]
+    fn profile_phases() {
+        let spec = crate::synthetic::room_spec();
+        let t = Trainer::new(&spec, &LearnerConfig::default(), 0).unwrap();
+        let batch = crate::synthetic::batch(&spec, &[20; 16], 0);
+        let inp = Inputs::new(&batch, &spec, false, Device::Cpu).unwrap();
+        let time = |name: &str, f: &mut dyn FnMut()| {
+            f();
+            let n = 20;
+            let s = Instant::now();
+            for _ in 0..n {
+                f();
+            }
+            eprintln!("{name}: {:.2} ms", s.elapsed().as_secs_f64() * 1e3 / n as f64);
+        };
+        time("inputs", &mut || drop(Inputs::new(&batch, &spec, false, Device::Cpu).unwrap()));
+        time("rollout fwd", &mut || drop(tch::no_grad(|| t.nets.rollout(&inp))));
+        time("rollout fwd+bwd", &mut || t.nets.rollout(&inp).logits.sum(Kind::Float).backward());
+        let (tt, b) = (inp.t, inp.b);
+        let fs = inp.state.view([(tt + 1) * b, 32]);
+        let fo = inp.obs.view([(tt + 1) * b, 8, 21]);
+        let fa = inp.actions.view([tt * b, 8]);
+        time("targets", &mut || drop(tch::no_grad(|| t.targets(&inp, &fs, &fo, &fa))));
+        let (s, o, a) =
+            (fs.index_select(0, &inp.rows), fo.index_select(0, &inp.rows), fa.index_select(0, &inp.rows));
+        time("critic fwd+bwd", &mut || t.online.forward(&s, &o, &a).3.sum(Kind::Float).backward());
+        time("compute", &mut || drop(t.compute(&inp).unwrap()));
+        time("compute+backward", &mut || {
+            let (l, _) = t.compute(&inp).unwrap();
+            (&l.critic + &l.actor + &l.imitation).backward();
+        });
+    }
+}

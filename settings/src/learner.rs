@@ -1,14 +1,60 @@
-//! The learner's configuration: the future `[learner]` section of an experiment config.
+//! The `[learner]` section: the algorithm (MHCI or a baseline, with ICQ) and the learner
+//! process (steps, batches, how often it publishes weights and checkpoints), and `[eval]`.
 //!
-//! Every default is the one `shared/design/algorithms.md` gives (ICQ's public code for the
-//! downstream learner, the paper's Table 3 for MHCI). `validate` checks the values against the
-//! environment once, before any network is built.
+//! Every algorithm default is the one `shared/design/algorithms.md` gives (ICQ's public code for
+//! the downstream learner, the paper's Table 3 for MHCI). `validate` checks the values against
+//! the environment once, before any network is built.
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use offcomm_wire::EnvSpec;
+use offcomm_wire::{EnvSpec, SourceWeights};
 
-use crate::LearnerError;
+/// A bad `[learner]` value: the key and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("learner.{key}: {why}")]
+pub struct LearnerKeyError {
+    pub key: String,
+    pub why: String,
+}
+
+/// Which sources a batch draws from: `"proportional"` (to the stored counts), or relative
+/// weights per source label, e.g. `{ expert1 = 1, expert2 = 1, medium = 1 }`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum BatchSources {
+    Named(String),
+    Weights(BTreeMap<String, f64>),
+}
+
+impl Default for BatchSources {
+    fn default() -> Self {
+        BatchSources::Named("proportional".into())
+    }
+}
+
+impl BatchSources {
+    /// What the dataset server is asked for.
+    pub fn to_wire(&self) -> Result<SourceWeights, LearnerKeyError> {
+        let bad = |why: String| LearnerKeyError { key: "sources".into(), why };
+        match self {
+            BatchSources::Named(s) if s == "proportional" => Ok(SourceWeights::Proportional),
+            BatchSources::Named(s) => {
+                Err(bad(format!("\"{s}\": expected \"proportional\" or a table of weights")))
+            }
+            BatchSources::Weights(w) => {
+                if w.is_empty()
+                    || w.values().any(|v| !(v.is_finite() && *v >= 0.0))
+                    || w.values().all(|&v| v == 0.0)
+                {
+                    return Err(bad("weights must be finite, not negative, and not all zero".into()));
+                }
+                Ok(SourceWeights::Fixed(w.iter().map(|(k, v)| (k.clone(), *v)).collect()))
+            }
+        }
+    }
+}
 
 /// How the communication is learned (paper sections 5.2, 6.3 and table 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -109,6 +155,22 @@ pub struct LearnerConfig {
     pub threads: usize,
     /// `cpu`, `cuda` or `cuda:N`.
     pub device: String,
+
+    // The learner process.
+    /// Training steps of a run (one batch each).
+    pub steps: u64,
+    /// Seed of the networks' initialisation and of the batches' sampling.
+    pub seed: u64,
+    /// Which sources batches draw from (see [`BatchSources`]).
+    pub sources: BatchSources,
+    /// Steps between weight publications; actors evaluate each published version.
+    pub eval_every: u64,
+    /// Steps between checkpoints (a killed learner resumes from the last one).
+    pub checkpoint_every: u64,
+    /// Steps between lines of the training log (`train.csv`).
+    pub log_every: u64,
+    /// Batches kept ready ahead of the learner.
+    pub prefetch: usize,
 }
 
 impl Default for LearnerConfig {
@@ -140,14 +202,21 @@ impl Default for LearnerConfig {
             epsilon: 0.01,
             threads: 1,
             device: "cpu".into(),
+            steps: 2000,
+            seed: 0,
+            sources: BatchSources::default(),
+            eval_every: 250,
+            checkpoint_every: 500,
+            log_every: 10,
+            prefetch: 4,
         }
     }
 }
 
 impl LearnerConfig {
     /// Checks the values against the environment; the error names the key.
-    pub fn validate(&self, spec: &EnvSpec) -> Result<(), LearnerError> {
-        let bad = |key: &str, why: String| Err(LearnerError::Config { key: key.into(), why });
+    pub fn validate(&self, spec: &EnvSpec) -> Result<(), LearnerKeyError> {
+        let bad = |key: &str, why: String| Err(LearnerKeyError { key: key.into(), why });
         let imitates = matches!(self.method, CommMethod::Mhci | CommMethod::Imitation | CommMethod::Closest);
         if let Some(p) = self.comm_dim {
             if p == 0 {
@@ -174,6 +243,7 @@ impl LearnerConfig {
             ("mixer_embed", self.mixer_embed),
             ("batch_size", self.batch_size),
             ("threads", self.threads),
+            ("prefetch", self.prefetch),
         ] {
             if v == 0 {
                 return bad(key, "must be at least 1".into());
@@ -201,9 +271,17 @@ impl LearnerConfig {
         if !(0.0..1.0).contains(&self.epsilon) {
             return bad("epsilon", format!("{}: must lie in [0, 1)", self.epsilon));
         }
-        if self.target_interval == 0 {
-            return bad("target_interval", "must be at least 1".into());
+        for (key, v) in [
+            ("target_interval", self.target_interval),
+            ("eval_every", self.eval_every),
+            ("checkpoint_every", self.checkpoint_every),
+            ("log_every", self.log_every),
+        ] {
+            if v == 0 {
+                return bad(key, "must be at least 1".into());
+            }
         }
+        self.sources.to_wire()?;
         Ok(())
     }
 
@@ -242,6 +320,27 @@ impl LearnerConfig {
     }
 }
 
+/// `[eval]`: how actors score the learner's published weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Evaluation actor processes a run starts (0: no evaluation).
+    pub actors: usize,
+    /// Episodes per evaluation of one weights version, split over the evaluation actors.
+    pub episodes: u64,
+    /// Base seed of the evaluation episodes. Their environment seeds come from a derivation
+    /// separate from collection's, so evaluation never replays a collected episode's seed.
+    pub seed: u64,
+    /// Greedy actions instead of sampling from the policy (ICQ evaluates by sampling).
+    pub greedy: bool,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig { actors: 1, episodes: 32, seed: 0, greedy: false }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -275,6 +374,12 @@ mod tests {
         assert_eq!((c.method, c.fusion), (CommMethod::Closest, Fusion::LearnedNoExtra));
         let e = toml::from_str::<LearnerConfig>("head = 3").unwrap_err().to_string();
         assert!(e.contains("head"), "{e}");
+        let c: LearnerConfig = toml::from_str("sources = { expert1 = 1, expert2 = 2.5 }").unwrap();
+        assert_eq!(
+            c.sources.to_wire().unwrap(),
+            SourceWeights::Fixed(vec![("expert1".into(), 1.0), ("expert2".into(), 2.5)])
+        );
+        assert_eq!(LearnerConfig::default().sources.to_wire().unwrap(), SourceWeights::Proportional);
     }
 
     #[test]
@@ -287,6 +392,10 @@ mod tests {
         check(LearnerConfig { heads: 0, ..Default::default() }, "heads");
         check(LearnerConfig { beta: 0.0, ..Default::default() }, "beta");
         check(LearnerConfig { epsilon: 1.0, ..Default::default() }, "epsilon");
+        check(LearnerConfig { eval_every: 0, ..Default::default() }, "eval_every");
+        check(LearnerConfig { sources: BatchSources::Named("all".into()), ..Default::default() }, "sources");
+        let zero = BatchSources::Weights([("expert1".to_string(), 0.0)].into());
+        check(LearnerConfig { sources: zero, ..Default::default() }, "sources");
         let scratch = LearnerConfig { method: CommMethod::Scratch, comm_dim: Some(4), ..Default::default() };
         scratch.validate(&room()).unwrap();
         assert_eq!(scratch.message_width(&room()), 4);

@@ -10,7 +10,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub mod learner;
 pub mod topics;
+
+pub use learner::{BatchSources, CommMethod, EvalConfig, Fusion, LearnerConfig};
 
 pub use offcomm_envs::EnvConfig;
 pub use offcomm_transport::{TransportConfig, TransportKind};
@@ -41,6 +44,12 @@ pub struct Config {
     pub transport: TransportConfig,
     #[serde(default)]
     pub dataset: DatasetConfig,
+    /// The learner: algorithm and process (see [`LearnerConfig`]).
+    #[serde(default)]
+    pub learner: LearnerConfig,
+    /// How actors evaluate the learner's weights.
+    #[serde(default)]
+    pub eval: EvalConfig,
     /// Where the run writes its outputs; set by `--out` or defaulting to `runs/<config name>`.
     #[serde(default)]
     pub out: Option<PathBuf>,
@@ -61,6 +70,9 @@ pub struct CollectConfig {
     /// and k, so the dataset is the same whatever the actor count.
     #[serde(default)]
     pub seed: u64,
+    /// The policy file (`<run>/learner/policy.bin`) the `medium` source acts with.
+    #[serde(default)]
+    pub policy: Option<PathBuf>,
 }
 
 fn default_episodes() -> u64 {
@@ -72,7 +84,7 @@ fn default_sources() -> Vec<String> {
 
 impl Default for CollectConfig {
     fn default() -> Self {
-        CollectConfig { episodes: default_episodes(), sources: default_sources(), seed: 0 }
+        CollectConfig { episodes: default_episodes(), sources: default_sources(), seed: 0, policy: None }
     }
 }
 
@@ -264,11 +276,28 @@ impl Config {
         if self.actors.count == ActorCount::Auto {
             self.actors.count = ActorCount::Fixed(ActorCount::Auto.resolve());
         }
-        self.env.build().map_err(|e| match &e {
+        let env = self.env.build().map_err(|e| match &e {
             offcomm_envs::EnvError::Invalid { key, .. } => key_err(&format!("env.{key}"), e.to_string()),
             _ => key_err("env", e.to_string()),
         })?;
+        self.learner.validate(&env.spec()).map_err(|e| key_err(&format!("learner.{}", e.key), e.why))?;
         for s in &self.collect.sources {
+            if s == "medium" {
+                // A trained policy's episodes: its file is read (and checked against the
+                // environment) when collection starts, so a config can name the file a training
+                // run will write.
+                let policy = self.collect.policy.as_mut().ok_or_else(|| {
+                    key_err(
+                        "collect.policy",
+                        "the `medium` source needs the policy file a training run wrote (<run>/learner/policy.bin)"
+                            .into(),
+                    )
+                })?;
+                if policy.is_relative() {
+                    *policy = std::env::current_dir().map(|d| d.join(&*policy)).unwrap_or(policy.clone());
+                }
+                continue;
+            }
             offcomm_envs::make_source(s, &self.env).map_err(|e| key_err("collect.sources", e.to_string()))?;
         }
         Ok(())

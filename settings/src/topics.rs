@@ -7,6 +7,10 @@ pub const CONTROL: &str = "control";
 pub const STATUS: &str = "status";
 /// Request-reply: a learner's `BatchRequest`, answered with a `Batch` or a `BatchError`.
 pub const BATCHES: &str = "batches";
+/// The learner's policy weights (`Weights`), newest wins.
+pub const WEIGHTS: &str = "weights";
+/// Evaluation actors to the learner (`EvalResult`), queued.
+pub const EVAL: &str = "eval";
 
 /// Largest request and reply the batch service expects at first (iceoryx2 grows beyond it).
 pub const BATCH_MAX_LEN: usize = 4 << 20;
@@ -28,4 +32,14 @@ pub fn ack_opts(in_flight: usize) -> TopicOpts {
 /// Control: the newest command wins, late joiners see it.
 pub fn control_opts() -> TopicOpts {
     TopicOpts { delivery: Delivery::Latest, initial_max_len: 256 }
+}
+
+/// Weights: the newest version wins; a late joiner gets it.
+pub fn weights_opts() -> TopicOpts {
+    TopicOpts { delivery: Delivery::Latest, initial_max_len: 1 << 20 }
+}
+
+/// Evaluation results: queued, a few per evaluation actor.
+pub fn eval_opts() -> TopicOpts {
+    TopicOpts { delivery: Delivery::Queue { depth: 64 }, initial_max_len: 1024 }
 }

@@ -61,6 +61,10 @@ fn check_named(name: &str, env: &str, episodes: u64, sources: &[&str]) {
 fn named_datasets_have_their_sizes() {
     check_named("room-expert", "room", 500, &["expert1"]);
     check_named("room-expert-expert", "room", 500, &["expert1", "expert2"]);
+    check_named("room-medium", "room", 500, &["medium"]);
+    check_named("room-medium-random", "room", 500, &["medium", "random"]);
+    check_named("room-expert-expert-medium", "room", 750, &["expert1", "expert2", "medium"]);
+    check_named("room-medium-train", "room", 2000, &["expert1"]);
     check_named("game-1000", "game", 1000, &["dataset"]);
     check_named("game-10000", "game", 10000, &["dataset"]);
 }

@@ -7,3 +7,4 @@ mod collect;
 mod configs;
 mod dataset;
 mod support;
+mod train;

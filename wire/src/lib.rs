@@ -12,12 +12,14 @@
 mod batch;
 mod episode;
 mod messages;
+mod weights;
 
 pub use batch::{Batch, BatchRequest, SourceWeights};
 pub use episode::{EnvSpec, Episode, EpisodeBuilder, FrameMeta, Step};
 pub use messages::{
     Ack, AckStatus, BatchError, Control, EvalResult, ServerStatus, SourceCount, StatusRequest,
 };
+pub use weights::Weights;
 
 use serde::{de::DeserializeOwned, Serialize};
 

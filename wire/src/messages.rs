@@ -90,6 +90,10 @@ pub struct EvalResult {
     pub weights_version: u64,
     pub episodes: u32,
     pub mean_return: f64,
+    /// Episodes that were a success in the environment's terms (Room: every goal reached;
+    /// the StarCraft-like maps: won); absent where the environment has no such notion.
+    #[serde(default)]
+    pub successes: Option<u32>,
 }
 
 impl Message for EvalResult {

@@ -549,6 +549,10 @@ impl Env for Smac {
         }
     }
 
+    fn success(&self) -> Option<bool> {
+        Some(self.won() == Some(true))
+    }
+
     fn step(&mut self, actions: &[u16]) -> StepOutcome {
         assert!(!self.done, "step after the episode ended: reset first");
         let l = self.layout;

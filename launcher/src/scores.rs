@@ -1,0 +1,75 @@
+//! The table a training run ends with: its evaluation curve and the head table, read back from
+//! the files the learner wrote.
+
+use std::fmt::Write;
+
+use anyhow::Result;
+use offcomm_learner::curve::read_csv;
+use offcomm_settings::Config;
+
+/// The scores of the run of `cfg`, as printed at the end of `offcomm train` and `run`.
+pub fn table(cfg: &Config) -> Result<String> {
+    let dir = offcomm_learner::run::learner_dir(cfg);
+    let lc = &cfg.learner;
+    let mut out = String::new();
+    let spec = cfg.env.build()?.spec();
+    writeln!(
+        out,
+        "\n{} on {}: {:?} (fusion {:?}) + ICQ, {} steps, batch {}",
+        cfg.out_dir().display(),
+        spec.name,
+        lc.method,
+        lc.fusion,
+        lc.steps,
+        lc.batch_size
+    )?;
+    let (header, rows) = read_csv(&dir.join("eval.csv"))?;
+    if rows.is_empty() {
+        writeln!(out, "no evaluation (eval.actors = 0)")?;
+    } else {
+        let with_success = header.iter().any(|h| h == "success_rate")
+            && rows.iter().any(|r| r.get(3).is_some_and(|v| v.is_finite()));
+        writeln!(
+            out,
+            "{:>8} {:>9} {:>12}{}",
+            "step",
+            "episodes",
+            "mean return",
+            if with_success { "      success" } else { "" }
+        )?;
+        for r in &rows {
+            write!(out, "{:>8} {:>9} {:>12.3}", r[0], r[1], r[2])?;
+            if with_success {
+                write!(out, " {:>11.1}%", 100.0 * r.get(3).copied().unwrap_or(f64::NAN))?;
+            }
+            writeln!(out)?;
+        }
+    }
+    if let Ok((header, rows)) = read_csv(&dir.join("heads.csv")) {
+        writeln!(out, "\nshare of each source's messages per head (paper Table 5):")?;
+        let text = std::fs::read_to_string(dir.join("heads.csv"))?;
+        let names: Vec<&str> = text.lines().skip(1).map(|l| l.split(',').next().unwrap_or("")).collect();
+        writeln!(
+            out,
+            "{:>10} {:>9}{}",
+            "source",
+            "messages",
+            header[2..].iter().map(|h| format!(" {h:>7}")).collect::<String>()
+        )?;
+        for (name, r) in names.iter().zip(&rows) {
+            writeln!(
+                out,
+                "{name:>10} {:>9}{}",
+                r[1],
+                r[2..].iter().map(|v| format!(" {:>6.1}%", 100.0 * v)).collect::<String>()
+            )?;
+        }
+    }
+    writeln!(
+        out,
+        "\ncurve: {}, checkpoint and policy in {}",
+        dir.join("curve.png").display(),
+        dir.display()
+    )?;
+    Ok(out)
+}
