@@ -82,7 +82,7 @@ class Comm(nn.Module):
         q = self.query(x).view(*x.shape[:-1], HEADS, KEY_DIM)
         # Each receiver's p-vector alike, by direction, averaged (as learner/src/comm.rs).
         norm = messages.square().sum(-1, keepdim=True).sqrt()
-        k = self.key(messages / (norm + 1e-6)).mean(-2)
+        k = self.key[2](F.relu(self.key[0](messages / norm.clamp_min(1e-30))).mean(-2))
         return torch.softmax((q * k.unsqueeze(-2)).sum(-1), -1)
 
 

@@ -74,22 +74,48 @@ struct Classifier {
 
 impl Classifier {
     /// Sender inputs (.., in) and dataset messages (.., n, p) -> head probabilities (.., k).
+    ///
+    /// The key reads each of the n p-vectors of a message alike (shared weights, averaged over
+    /// receivers) and only its direction: a protocol is a property of the sender's encoding,
+    /// not of the receiver or of the value sent. Raw, Room's messages (10 (1 + x) in one
+    /// receiver's slot) let the classifier route by column and receiver instead, and the heads
+    /// then split every source between them (see the learner's Room test).
     fn forward(&self, x: &Tensor, messages: &Tensor) -> Tensor {
         let mut shape = x.size();
         shape.pop();
         shape.extend([self.heads, self.key_dim]);
         let query = self.query.forward(x).view(&shape[..]); // (.., k, d)
-                                                            // The key reads each of the n p-vectors of the message alike (shared weights, averaged
-                                                            // over receivers) and only its direction: a protocol is a property of the sender's
-                                                            // encoding, not of the receiver or of the value sent. Raw, Room's messages (10 (1 + x)
-                                                            // in one receiver's slot) let the classifier route by column and receiver instead, and
-                                                            // the heads then split every source between them (see the learner's Room test).
-        let norm = messages.square().sum_dim_intlist(-1, true, Kind::Float).sqrt();
-        let key = self.key.forward(&(messages / (norm + 1e-6))).mean_dim(-2, false, Kind::Float); // (.., d)
-                                                                                                  // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
-                                                                                                  // is far too small for BLAS.
+        let key = self.key.fc2.forward(&self.key_hidden(messages)); // (.., d)
+        // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
+        // is far too small for BLAS.
         let scores = (query * key.unsqueeze(-2)).sum_dim_intlist(-1, false, Kind::Float);
         scores.softmax(-1, Kind::Float)
+    }
+
+    /// `mean_j relu(fc1(m_j / |m_j|))` over a message's n p-vectors, (.., n, p) -> (.., H); the
+    /// key is `fc2` of it (fc2 is linear, so it is applied once per message, not per receiver).
+    /// A zero p-vector's term is `relu(b1)` whatever the weights, so fc1 runs on the nonzero
+    /// ones alone (most of a dataset's: a sender talks to few receivers) and the zeros add
+    /// that constant: the same function, a fraction of the work.
+    fn key_hidden(&self, messages: &Tensor) -> Tensor {
+        let size = messages.size();
+        let (n, p) = (size[size.len() - 2], size[size.len() - 1]);
+        let lead = &size[..size.len() - 2];
+        let flat = messages.reshape([-1, p]); // (M n, p)
+        let norm = flat.square().sum_dim_intlist(-1, true, Kind::Float).sqrt();
+        let nonzero = norm.squeeze_dim(-1).gt(0.0).nonzero().squeeze_dim(-1);
+        let direction = flat.index_select(0, &nonzero) / norm.index_select(0, &nonzero);
+        let base = self.key.fc1.bias.relu(); // (H)
+        let terms = self.key.fc1.forward(&direction).relu() - &base; // (K, H)
+        let m = flat.size()[0] / n;
+        let sums = Tensor::zeros([m, base.size()[0]], (Kind::Float, messages.device())).index_add(
+            0,
+            &nonzero.divide_scalar_mode(n, "floor"),
+            &terms,
+        );
+        let mut out = lead.to_vec();
+        out.push(-1);
+        (sums / n as f64 + base).view(&out[..])
     }
 }
 

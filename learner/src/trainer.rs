@@ -842,6 +842,7 @@ mod profile {
         let spec = crate::synthetic::room_spec();
         let t = Trainer::new(&spec, &LearnerConfig::default(), 0).unwrap();
         let batch = crate::synthetic::batch(&spec, &[20; 16], 0);
+        eprintln!("parameters per group (actor, comm, critic): {:?}", t.group_sizes());
         let inp = Inputs::new(&batch, &spec, false, Device::Cpu).unwrap();
         let time = |name: &str, f: &mut dyn FnMut()| {
             f();
@@ -863,10 +864,39 @@ mod profile {
         let (s, o, a) =
             (fs.index_select(0, &inp.rows), fo.index_select(0, &inp.rows), fa.index_select(0, &inp.rows));
         time("critic fwd+bwd", &mut || t.online.forward(&s, &o, &a).3.sum(Kind::Float).backward());
+        let roll = tch::no_grad(|| t.nets.rollout(&inp));
+        let x = roll.comm_x.detach();
+        time("comm fwd", &mut || drop(tch::no_grad(|| t.nets.comm.forward(&x))));
+        let out = tch::no_grad(|| t.nets.comm.forward(&x));
+        time("errors", &mut || drop(Comm::errors_of(&out.heads, &inp.messages)));
+        let errors = Comm::errors_of(&out.heads, &inp.messages);
+        time("head weights", &mut || drop(tch::no_grad(|| t.nets.comm.head_weights(&x, &inp.messages, &errors))));
+        time("imitation fwd+bwd (comm only)", &mut || {
+            let out = t.nets.comm.forward(&x);
+            let errors = Comm::errors_of(&out.heads, &inp.messages);
+            let w = t.nets.comm.head_weights(&x, &inp.messages, &errors);
+            Comm::imitation_loss(&w, &errors, &inp.held).backward();
+        });
+        time("policy+logp", &mut || {
+            let pi = policy(&roll.logits, &inp.avail, 0.01);
+            drop(log_taken(&pi, &inp.actions, &inp.agent_mask));
+        });
         time("compute", &mut || drop(t.compute(&inp).unwrap()));
         time("compute+backward", &mut || {
             let (l, _) = t.compute(&inp).unwrap();
             (&l.critic + &l.actor + &l.imitation).backward();
         });
+        let mut t = t;
+        time("optimizer", &mut || {
+            t.critic.clip_and_step(0.99, 1e-5, 20.0);
+            t.actor.clip_and_step(0.99, 1e-5, 20.0);
+            t.comm.clip_and_step(0.99, 1e-5, 20.0);
+        });
+        time("zero_grad", &mut || {
+            for g in [&mut t.actor, &mut t.comm, &mut t.critic] {
+                g.zero_grad();
+            }
+        });
+        time("step", &mut || drop(t.step(&batch).unwrap()));
     }
 }
