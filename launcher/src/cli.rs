@@ -65,10 +65,28 @@ pub enum Command {
     /// Inspect and check stored datasets.
     #[command(subcommand)]
     Dataset(DatasetCommand),
-    /// Tables and figures from run folders (not available yet).
+    /// Tables of normalised scores (mean +- std over seeds, the paper's beside them), the head
+    /// table and learning-curve figures of the training runs under the given folders; written
+    /// into each of them as report.md.
     Report {
-        /// Run folders.
+        /// Run or sweep folders.
+        #[arg(required = true)]
         runs: Vec<PathBuf>,
+    },
+    /// Many training runs from one sweep file (datasets x methods x seeds), scheduled over the
+    /// cores and resumable; see config/table1-room.toml.
+    Sweep {
+        /// The sweep file (TOML).
+        file: PathBuf,
+        /// Output folder [default: runs/<sweep file name>].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override a config key in every command of the sweep (collection and training).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Only these seeds of the sweep's, e.g. --seeds 1 or --seeds 1,2.
+        #[arg(long, value_delimiter = ',')]
+        seeds: Option<Vec<u64>>,
     },
 }
 

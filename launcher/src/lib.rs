@@ -3,9 +3,11 @@
 
 pub mod cli;
 mod launch;
+pub mod report;
 mod scores;
 pub mod signals;
 pub mod supervise;
+pub mod sweep;
 
 use std::path::Path;
 
@@ -103,7 +105,13 @@ pub fn run(cli: Cli) -> Result<i32> {
             print!("{report}");
             Ok(0)
         }
-        Command::Report { .. } => bail!("reports are not available yet"),
+        Command::Report { runs } => {
+            print!("{}", report::report(&runs)?);
+            Ok(0)
+        }
+        Command::Sweep { file, out, sets, seeds } => {
+            sweep::run(&file, out.as_deref(), &sets, seeds.as_deref())
+        }
     }
 }
 
@@ -124,6 +132,11 @@ fn mask_groups(senders: &[String], shares: &[f64]) -> Result<Vec<offcomm_dataset
             Ok(offcomm_dataset::tools::MaskGroup { senders, share: shares.get(i).copied() })
         })
         .collect()
+}
+
+/// The machine's cores (what `actors.count = "auto"` resolves to).
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
 }
 
 fn at(dir: &Path) -> String {

@@ -86,8 +86,8 @@ impl Classifier {
         shape.extend([self.heads, self.key_dim]);
         let query = self.query.forward(x).view(&shape[..]); // (.., k, d)
         let key = self.key.fc2.forward(&self.key_hidden(messages)); // (.., d)
-        // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
-        // is far too small for BLAS.
+                                                                    // A broadcast product rather than a batched matmul: one (k x d)(d) product per sender
+                                                                    // is far too small for BLAS.
         let scores = (query * key.unsqueeze(-2)).sum_dim_intlist(-1, false, Kind::Float);
         scores.softmax(-1, Kind::Float)
     }

@@ -870,7 +870,9 @@ mod profile {
         let out = tch::no_grad(|| t.nets.comm.forward(&x));
         time("errors", &mut || drop(Comm::errors_of(&out.heads, &inp.messages)));
         let errors = Comm::errors_of(&out.heads, &inp.messages);
-        time("head weights", &mut || drop(tch::no_grad(|| t.nets.comm.head_weights(&x, &inp.messages, &errors))));
+        time("head weights", &mut || {
+            drop(tch::no_grad(|| t.nets.comm.head_weights(&x, &inp.messages, &errors)))
+        });
         time("imitation fwd+bwd (comm only)", &mut || {
             let out = t.nets.comm.forward(&x);
             let errors = Comm::errors_of(&out.heads, &inp.messages);
@@ -897,6 +899,8 @@ mod profile {
                 g.zero_grad();
             }
         });
-        time("step", &mut || drop(t.step(&batch).unwrap()));
+        time("step", &mut || {
+            t.step(&batch).unwrap();
+        });
     }
 }

@@ -7,4 +7,5 @@ mod collect;
 mod configs;
 mod dataset;
 mod support;
+mod sweep;
 mod train;

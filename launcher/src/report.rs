@@ -1,0 +1,327 @@
+//! `offcomm report DIR...`: the tables and figures of training runs, with the paper's numbers
+//! beside ours.
+//!
+//! A run is any folder under the given ones that holds `config.toml` and `learner/eval.csv`.
+//! Its label is its `run.json` (written by `offcomm sweep`: dataset, method, seed) or, for a
+//! run of its own, its folder name, `learner.method` and `learner.seed`. Its score is the last
+//! evaluation's mean return, normalised as the paper does: 100 x return / the expert's return
+//! on the same held-out seeds (the environment's scripted expert: `expert1` in Room, `expert` on
+//! the StarCraft-like maps, the dataset communication in the game).
+//!
+//! The report (`report.md`, printed and written into every given folder) has the normalised
+//! scores as mean +- std over seeds per dataset and method, the paper's beside them where the
+//! paper has that cell, the head table of the methods that imitate (paper Table 5), and a
+//! figure per dataset: the normalised evaluation score against training steps, mean +- std
+//! over seeds per method (`curves-<dataset>.png`).
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use offcomm_learner::curve::read_csv;
+use offcomm_plots::{LineChart, Series};
+use offcomm_settings::Config;
+
+use crate::sweep::RunLabel;
+
+/// The paper's normalised scores (mean, std): Tables 1, 2 and 6, by dataset and column.
+const PAPER: &[(&str, &str, f64, f64)] = &[
+    ("3b_vs_1h1m-medium-random", "MHCI", 38.1, 7.6),
+    ("3b_vs_1h1m-medium-random", "scratch", 16.3, 4.8),
+    ("3b_vs_1h1m-medium-random", "imitation", 25.7, 15.5),
+    ("1o10b_vs_1r-medium-random", "MHCI", 52.2, 13.4),
+    ("1o10b_vs_1r-medium-random", "scratch", 35.3, 1.9),
+    ("1o10b_vs_1r-medium-random", "imitation", 60.4, 6.3),
+    ("5z_vs_1ul-medium-random", "MHCI", 47.9, 23.0),
+    ("5z_vs_1ul-medium-random", "scratch", 25.0, 10.2),
+    ("5z_vs_1ul-medium-random", "imitation", 50.0, 13.5),
+    ("MMM-medium-random", "MHCI", 17.6, 2.9),
+    ("MMM-medium-random", "scratch", 5.7, 3.1),
+    ("MMM-medium-random", "imitation", 10.0, 1.2),
+    ("1o2r_vs_4r-medium-random", "MHCI", 59.7, 29.5),
+    ("1o2r_vs_4r-medium-random", "scratch", 65.3, 8.4),
+    ("1o2r_vs_4r-medium-random", "imitation", 63.1, 15.2),
+    ("Room-medium", "MHCI", 82.5, 6.3),
+    ("Room-medium", "scratch", 74.2, 3.5),
+    ("Room-medium", "imitation", 95.4, 3.6),
+    ("Room-expert-expert", "MHCI", 86.3, 5.8),
+    ("Room-expert-expert", "scratch", 58.2, 0.4),
+    ("Room-expert-expert", "imitation", 58.7, 0.5),
+    ("Room-expert-expert-medium", "MHCI", 69.4, 6.7),
+    ("Room-expert-expert-medium", "scratch", 59.7, 1.5),
+    ("Room-expert-expert-medium", "imitation", 55.7, 2.5),
+    ("Room-medium-random", "MHCI", 67.2, 6.4),
+    ("Room-medium-random", "scratch", 49.9, 1.7),
+    ("Room-medium-random", "imitation", 61.0, 1.2),
+    ("6o1b_vs_1r-medium-random", "MHCI", 45.0, 5.7),
+    ("6o1b_vs_1r-medium-random", "scratch", 44.0, 6.5),
+    ("6o1b_vs_1r-medium-random", "imitation", 44.0, 1.4),
+    ("Room-expert-expert", "closest", 79.2, 7.3),
+    ("3b_vs_1h1m-medium-random", "closest", 1.7, 1.6),
+    ("Room-expert-expert", "PCA", 66.5, 11.8),
+    ("Room-expert-expert", "hidden", 55.3, 2.9),
+    ("3b_vs_1h1m-medium-random", "PCA", 28.7, 11.7),
+    ("3b_vs_1h1m-medium-random", "hidden", 8.1, 4.7),
+    ("Room-medium", "random matrix", 88.2, 4.2),
+    ("Room-medium", "learned matrix", 88.3, 1.2),
+    ("Room-expert-expert", "random matrix", 84.5, 3.8),
+    ("Room-expert-expert", "learned matrix", 81.7, 3.0),
+    ("Room-expert-expert-medium", "random matrix", 66.1, 4.7),
+    ("Room-expert-expert-medium", "learned matrix", 64.8, 6.1),
+    ("Room-medium-random", "random matrix", 63.9, 6.5),
+    ("Room-medium-random", "learned matrix", 62.8, 5.0),
+];
+
+fn paper(dataset: &str, method: &str) -> Option<(f64, f64)> {
+    PAPER
+        .iter()
+        .find(|(d, m, _, _)| d.eq_ignore_ascii_case(dataset) && m.eq_ignore_ascii_case(method))
+        .map(|&(_, _, mean, std)| (mean, std))
+}
+
+/// One run found on disk.
+struct Run {
+    dir: PathBuf,
+    label: RunLabel,
+    cfg: Config,
+    /// (step, mean return) of every evaluation.
+    curve: Vec<(f64, f64)>,
+    /// Per source, the share of its messages per head.
+    heads: Option<Shares>,
+}
+
+/// Per source, the share of its messages per head.
+type Shares = BTreeMap<String, Vec<f64>>;
+
+fn find_runs(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) {
+    if dir.join("config.toml").exists() && dir.join("learner").join("eval.csv").exists() {
+        out.push(dir.to_path_buf());
+        return;
+    }
+    if depth == 0 {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut subdirs: Vec<PathBuf> = entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+    subdirs.sort();
+    for d in subdirs {
+        find_runs(&d, depth - 1, out);
+    }
+}
+
+fn load_run(dir: &Path) -> Result<Run> {
+    let cfg = Config::load(&dir.join("config.toml"), &[], None)
+        .with_context(|| format!("reading the run in {}", dir.display()))?;
+    let label = match std::fs::read(dir.join("run.json")) {
+        Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| format!("{}/run.json", dir.display()))?,
+        Err(_) => RunLabel {
+            dataset: dir.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+            method: format!("{:?}", cfg.learner.method).to_lowercase(),
+            seed: cfg.learner.seed,
+        },
+    };
+    let (_, rows) = read_csv(&dir.join("learner").join("eval.csv"))?;
+    let curve = rows.iter().filter(|r| r.len() > 2 && r[2].is_finite()).map(|r| (r[0], r[2])).collect();
+    let heads = read_heads(&dir.join("learner").join("heads.csv"));
+    Ok(Run { dir: dir.to_path_buf(), label, cfg, curve, heads })
+}
+
+fn read_heads(path: &Path) -> Option<Shares> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut out = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let mut f = line.split(',');
+        let source = f.next()?.to_string();
+        let shares: Vec<f64> = f.skip(1).filter_map(|v| v.parse().ok()).collect();
+        out.insert(source, shares);
+    }
+    Some(out)
+}
+
+/// The expert's mean return on the run's evaluation seeds (cached per environment config).
+fn expert_return(cfg: &Config, cache: &mut Vec<(String, f64)>) -> Result<f64> {
+    let key = format!("{:?}|{}|{}", cfg.env, cfg.eval.seed, cfg.eval.episodes);
+    if let Some((_, v)) = cache.iter().find(|(k, _)| *k == key) {
+        return Ok(*v);
+    }
+    let mut env = cfg.env.build()?;
+    let mut source = ["expert1", "expert", "dataset"]
+        .iter()
+        .find_map(|name| offcomm_envs::make_source(name, &cfg.env).ok())
+        .context("the environment has no expert source to normalise by")?;
+    let n = cfg.eval.episodes.max(1);
+    let mut total = 0.0;
+    for k in 0..n {
+        let seed = offcomm_actors::learned::eval_seed(cfg.eval.seed, k);
+        total += offcomm_envs::run_episode(env.as_mut(), source.as_mut(), seed, 0, k).ret() as f64;
+    }
+    let v = total / n as f64;
+    cache.push((key, v));
+    Ok(v)
+}
+
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+/// Makes the report of the runs under `dirs`, writes it (and its figures) into each of them,
+/// and returns the markdown.
+pub fn report(dirs: &[PathBuf]) -> Result<String> {
+    let mut found = Vec::new();
+    for d in dirs {
+        if !d.is_dir() {
+            bail!("{}: not a folder", d.display());
+        }
+        find_runs(d, 4, &mut found);
+    }
+    if found.is_empty() {
+        bail!(
+            "no training runs (a folder with config.toml and learner/eval.csv) under {}",
+            dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    let runs: Vec<Run> = found.iter().map(|d| load_run(d)).collect::<Result<_>>()?;
+    let mut cache = Vec::new();
+    // dataset -> method -> per seed (normalised final score, normalised curve)
+    type Cell = Vec<(f64, Vec<(f64, f64)>)>;
+    let mut table: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
+    let mut methods: Vec<String> = Vec::new();
+    let mut skipped = Vec::new();
+    for r in &runs {
+        let Some(&(_, last)) = r.curve.last() else {
+            skipped.push(r.dir.display().to_string());
+            continue;
+        };
+        let expert = expert_return(&r.cfg, &mut cache)?;
+        let norm = |v: f64| if expert.abs() > 1e-12 { 100.0 * v / expert } else { f64::NAN };
+        let curve = r.curve.iter().map(|&(s, v)| (s, norm(v))).collect();
+        if !methods.contains(&r.label.method) {
+            methods.push(r.label.method.clone());
+        }
+        table
+            .entry(r.label.dataset.clone())
+            .or_default()
+            .entry(r.label.method.clone())
+            .or_default()
+            .push((norm(last), curve));
+    }
+
+    let mut md = String::new();
+    writeln!(md, "# Report\n")?;
+    writeln!(
+        md,
+        "Normalised score (100 x the final evaluation's mean return / the scripted expert's on the same held-out seeds), mean +- std over seeds (n = seeds); the paper's in brackets where it has the cell.\n"
+    )?;
+    write!(md, "| dataset |")?;
+    for m in &methods {
+        write!(md, " {m} |")?;
+    }
+    writeln!(md)?;
+    writeln!(md, "|---|{}", "---|".repeat(methods.len()))?;
+    for (dataset, by_method) in &table {
+        write!(md, "| {dataset} |")?;
+        for m in &methods {
+            match by_method.get(m) {
+                Some(cell) => {
+                    let scores: Vec<f64> = cell.iter().map(|c| c.0).collect();
+                    let (mean, std) = mean_std(&scores);
+                    write!(md, " {mean:.1} +- {std:.1} (n = {})", scores.len())?;
+                    if let Some((pm, ps)) = paper(dataset, m) {
+                        write!(md, " [{pm:.1} +- {ps:.1}]")?;
+                    }
+                    write!(md, " |")?;
+                }
+                None => write!(md, " |")?,
+            }
+        }
+        writeln!(md)?;
+    }
+    if !skipped.is_empty() {
+        writeln!(md, "\nNot evaluated yet (left out): {}", skipped.join(", "))?;
+    }
+
+    // Head table (paper Table 5): mean shares over seeds.
+    let mut heads: BTreeMap<(String, String), Vec<&Shares>> = BTreeMap::new();
+    for r in &runs {
+        if let Some(h) = &r.heads {
+            heads.entry((r.label.dataset.clone(), r.label.method.clone())).or_default().push(h);
+        }
+    }
+    if !heads.is_empty() {
+        writeln!(md, "\n## Head classification (paper Table 5)\n")?;
+        writeln!(md, "Share of each source's messages whose most probable head is h, mean over seeds.\n")?;
+        writeln!(md, "| dataset | method | source | shares per head |")?;
+        writeln!(md, "|---|---|---|---|")?;
+        for ((dataset, method), tables) in &heads {
+            let sources: Vec<&String> = tables[0].keys().collect();
+            for s in sources {
+                let rows: Vec<&Vec<f64>> = tables.iter().filter_map(|t| t.get(s)).collect();
+                let k = rows.iter().map(|r| r.len()).max().unwrap_or(0);
+                let shares: Vec<String> = (0..k)
+                    .map(|h| {
+                        let v: Vec<f64> = rows.iter().map(|r| r.get(h).copied().unwrap_or(0.0)).collect();
+                        format!("{:.0}%", 100.0 * mean_std(&v).0)
+                    })
+                    .collect();
+                writeln!(md, "| {dataset} | {method} | {s} | {} |", shares.join(" / "))?;
+            }
+        }
+    }
+
+    // Figures.
+    let mut figures = Vec::new();
+    for (dataset, by_method) in &table {
+        let series = by_method
+            .iter()
+            .map(|(m, cell)| {
+                let curves: Vec<&Vec<(f64, f64)>> = cell.iter().map(|c| &c.1).collect();
+                let steps: Vec<f64> = curves[0]
+                    .iter()
+                    .map(|p| p.0)
+                    .filter(|s| curves.iter().all(|c| c.iter().any(|p| p.0 == *s)))
+                    .collect();
+                let at = |c: &Vec<(f64, f64)>, s: f64| c.iter().find(|p| p.0 == s).map_or(f64::NAN, |p| p.1);
+                let stats: Vec<(f64, f64, f64)> = steps
+                    .iter()
+                    .map(|&s| {
+                        let v: Vec<f64> = curves.iter().map(|c| at(c, s)).collect();
+                        let (mean, std) = mean_std(&v);
+                        (s, mean, std)
+                    })
+                    .collect();
+                Series {
+                    name: m.clone(),
+                    points: stats.iter().map(|&(s, m, _)| (s, m)).collect(),
+                    band: Some(stats.iter().map(|&(s, m, d)| (s, m - d, m + d)).collect()),
+                }
+            })
+            .collect();
+        let chart = LineChart {
+            title: dataset.clone(),
+            x_label: "training step".into(),
+            y_label: "normalised score".into(),
+            series,
+            y_range: None,
+        };
+        figures.push((format!("curves-{dataset}.png"), chart.render(640, 400)));
+    }
+    if !figures.is_empty() {
+        writeln!(md, "\n## Learning curves\n")?;
+        for (name, _) in &figures {
+            writeln!(md, "![{name}]({name})")?;
+        }
+    }
+    writeln!(md, "\nRuns: {}", runs.len())?;
+    for d in dirs {
+        std::fs::write(d.join("report.md"), &md)
+            .with_context(|| format!("writing {}/report.md", d.display()))?;
+        for (name, img) in &figures {
+            img.write_png(&d.join(name)).with_context(|| format!("writing {}/{name}", d.display()))?;
+        }
+    }
+    Ok(md)
+}

@@ -1,0 +1,386 @@
+//! `offcomm sweep SWEEP.toml`: many training runs from one file (datasets x methods x seeds),
+//! scheduled over the machine's cores, resumable.
+//!
+//! A sweep file:
+//!
+//! ```toml
+//! # config/sweeps/NAME.toml
+//! [sweep]
+//! seeds = [1, 2, 3]
+//! parallel = 2                      # runs at once (default: cores / 2, at least 1)
+//! set = ["learner.steps=3000"]      # overrides for every training run
+//!
+//! [[sweep.prepare]]                 # `offcomm run` once before the datasets, unless done
+//! config = "../room-medium-train.toml"
+//!
+//! [[sweep.datasets]]
+//! name = "Room-expert-expert"
+//! config = "../room-expert-expert.toml"
+//!
+//! [[sweep.methods]]
+//! name = "MHCI"
+//! set = ["learner.method=\"mhci\""]
+//! ```
+//!
+//! Each dataset is collected once into `<out>/datasets/<name>/` and served read-only (a
+//! mixture over it) to every run that trains on it, so concurrent runs share it safely. Run
+//! (dataset, method, seed) trains into `<out>/<dataset>/<method>/seed<seed>/` with its label in
+//! `run.json`; a finished run leaves `done` and is never redone; an interrupted one resumes
+//! from its checkpoint the next time. `offcomm report <out>` makes the tables.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::signals;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    sweep: Sweep,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    pub seeds: Vec<u64>,
+    #[serde(default)]
+    pub parallel: Option<usize>,
+    #[serde(default)]
+    pub set: Vec<String>,
+    #[serde(default)]
+    pub prepare: Vec<Prepare>,
+    pub datasets: Vec<Named>,
+    pub methods: Vec<Method>,
+    /// Output folder [default: runs/<sweep file name>].
+    #[serde(default)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prepare {
+    pub config: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Named {
+    pub name: String,
+    pub config: PathBuf,
+    /// Overrides for this dataset's runs (after the sweep's, before the method's).
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Zero some senders' messages in a share of the episodes after collection (paper,
+    /// appendix G), as `offcomm dataset mask` does; the runs train on the masked copy.
+    #[serde(default)]
+    pub mask: Option<Mask>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mask {
+    /// Groups of senders, e.g. `["0-3", "4-7"]`.
+    pub senders: Vec<String>,
+    /// Share of each source's episodes per group (the last may go without).
+    #[serde(default)]
+    pub share: Vec<f64>,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Method {
+    pub name: String,
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// The label of one run, `run.json` in its folder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunLabel {
+    pub dataset: String,
+    pub method: String,
+    pub seed: u64,
+}
+
+/// Reads a sweep file; `out` overrides its `out`.
+pub fn load(path: &Path, out: Option<&Path>) -> Result<(Sweep, PathBuf)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading the sweep {}", path.display()))?;
+    let file: File =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+    let mut s = file.sweep;
+    // Config paths are relative to the sweep file.
+    let base = path.parent().unwrap_or(Path::new("."));
+    for c in s.prepare.iter_mut().map(|p| &mut p.config).chain(s.datasets.iter_mut().map(|d| &mut d.config)) {
+        if c.is_relative() {
+            *c = base.join(&*c);
+        }
+    }
+    if s.seeds.is_empty() || s.datasets.is_empty() || s.methods.is_empty() {
+        bail!("{}: a sweep needs at least one seed, one dataset and one method", path.display());
+    }
+    for names in [
+        s.datasets.iter().map(|d| d.name.as_str()).collect::<Vec<_>>(),
+        s.methods.iter().map(|m| m.name.as_str()).collect(),
+    ] {
+        for (i, n) in names.iter().enumerate() {
+            if n.is_empty() || n.contains(['/', '\\']) || names[..i].contains(n) {
+                bail!("{}: names must be distinct, non-empty and without slashes: `{n}`", path.display());
+            }
+        }
+    }
+    let out = match out.map(Path::to_path_buf).or(s.out.clone()) {
+        Some(o) => o,
+        None => PathBuf::from("runs").join(path.file_stem().unwrap_or_default()),
+    };
+    let out = if out.is_absolute() { out } else { std::env::current_dir()?.join(out) };
+    Ok((s, out))
+}
+
+struct Job {
+    label: RunLabel,
+    dir: PathBuf,
+    args: Vec<String>,
+}
+
+struct Running {
+    job: Job,
+    child: Child,
+    started: Instant,
+}
+
+/// Runs the sweep; returns the exit code (0 done, 130 interrupted).
+pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u64]>) -> Result<i32> {
+    let stop = signals::install();
+    let (mut s, out) = load(path, out)?;
+    if let Some(only) = seeds {
+        s.seeds.retain(|x| only.contains(x));
+        if s.seeds.is_empty() {
+            bail!("none of the seeds {only:?} is in the sweep");
+        }
+    }
+    s.set.extend(extra.iter().cloned());
+    let with_sets = |mut args: Vec<String>| {
+        for kv in extra {
+            args.push("--set".into());
+            args.push(kv.clone());
+        }
+        args
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::copy(path, out.join("sweep.toml")).context("copying the sweep file beside its outputs")?;
+    let exe = std::env::current_exe().context("locating the offcomm executable")?;
+
+    for p in &s.prepare {
+        let stem = p.config.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+        let done = PathBuf::from("runs").join(&stem).join("learner").join("policy.bin");
+        if done.exists() {
+            eprintln!("sweep: prepared already: {} ({})", p.config.display(), done.display());
+            continue;
+        }
+        eprintln!("sweep: preparing {}", p.config.display());
+        step(
+            &exe,
+            &with_sets(vec!["run".into(), p.config.display().to_string()]),
+            &out.join(format!("prepare-{stem}.log")),
+        )?;
+    }
+    let mut served = Vec::new();
+    for d in &s.datasets {
+        let dir = out.join("datasets").join(&d.name);
+        let mix = dir.join("served");
+        if !mix.join("mixture.json").exists() {
+            eprintln!("sweep: collecting {} ({})", d.name, d.config.display());
+            let log = dir.with_extension("log");
+            std::fs::create_dir_all(&dir)?;
+            let mut args = vec![
+                "collect".into(),
+                d.config.display().to_string(),
+                "--out".into(),
+                dir.display().to_string(),
+            ];
+            for kv in extra.iter().chain(&d.set) {
+                args.extend(["--set".to_string(), kv.clone()]);
+            }
+            step(&exe, &args, &log)?;
+            let mut store = dir.join("dataset").display().to_string();
+            if let Some(m) = &d.mask {
+                let masked = dir.join("masked");
+                if masked.exists() {
+                    std::fs::remove_dir_all(&masked)?; // a mask interrupted before its mixture
+                }
+                let mut args = vec![
+                    "dataset".into(),
+                    "mask".into(),
+                    store,
+                    "--out".into(),
+                    masked.display().to_string(),
+                ];
+                for (i, g) in m.senders.iter().enumerate() {
+                    args.extend(["--senders".to_string(), g.clone()]);
+                    if let Some(share) = m.share.get(i) {
+                        args.extend(["--share".to_string(), share.to_string()]);
+                    }
+                }
+                args.extend(["--seed".to_string(), m.seed.to_string()]);
+                step(&exe, &args, &log)?;
+                store = masked.display().to_string();
+            }
+            step(
+                &exe,
+                &[
+                    "dataset".into(),
+                    "mix".into(),
+                    store,
+                    "--out".into(),
+                    mix.display().to_string(),
+                    "--name".into(),
+                    d.name.clone(),
+                ],
+                &log,
+            )?;
+        }
+        served.push(mix);
+    }
+
+    let mut todo = VecDeque::new();
+    let mut skipped = 0;
+    for (d, mix) in s.datasets.iter().zip(&served) {
+        for m in &s.methods {
+            for &seed in &s.seeds {
+                let dir = out.join(&d.name).join(&m.name).join(format!("seed{seed}"));
+                if dir.join("done").exists() {
+                    skipped += 1;
+                    continue;
+                }
+                let mut args = vec![
+                    "train".to_string(),
+                    d.config.display().to_string(),
+                    "--out".into(),
+                    dir.display().to_string(),
+                ];
+                let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
+                for kv in sets.iter().chain(&s.set).chain(&d.set).chain(&m.set) {
+                    args.push("--set".into());
+                    args.push(kv.clone());
+                }
+                todo.push_back(Job {
+                    label: RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed },
+                    dir,
+                    args,
+                });
+            }
+        }
+    }
+    let total = todo.len() + skipped;
+    let parallel = s.parallel.unwrap_or_else(|| (crate::cores() / 2).max(1)).max(1);
+    eprintln!("sweep: {total} runs ({skipped} done before), {parallel} at a time, in {}", out.display());
+    let started = Instant::now();
+    let mut running: Vec<Running> = Vec::new();
+    let mut finished = skipped;
+    let mut failed = Vec::new();
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            for r in running.iter_mut() {
+                // SAFETY: kill(2) on our own unreaped child; its launcher stops its processes.
+                unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+            }
+            for r in running.iter_mut() {
+                let _ = r.child.wait();
+            }
+            eprintln!("sweep: interrupted; {finished}/{total} runs done; the same command resumes");
+            return Ok(130);
+        }
+        while running.len() < parallel {
+            let Some(job) = todo.pop_front() else { break };
+            std::fs::create_dir_all(&job.dir)?;
+            std::fs::write(job.dir.join("run.json"), serde_json::to_vec_pretty(&job.label)?)?;
+            let log = std::fs::File::create(job.dir.join("log.txt"))?;
+            let child = Command::new(&exe)
+                .args(&job.args)
+                .stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .spawn()
+                .with_context(|| format!("starting {}", job.dir.display()))?;
+            eprintln!("sweep: start {} / {} / seed {}", job.label.dataset, job.label.method, job.label.seed);
+            running.push(Running { job, child, started: Instant::now() });
+        }
+        if running.is_empty() {
+            break;
+        }
+        let mut i = 0;
+        while i < running.len() {
+            if let Some(status) = running[i].child.try_wait()? {
+                let r = running.swap_remove(i);
+                finished += 1;
+                let secs = r.started.elapsed().as_secs_f64();
+                let RunLabel { dataset, method, seed } = &r.job.label;
+                if status.success() {
+                    std::fs::write(r.job.dir.join("done"), b"")?;
+                    let score = last_eval(&r.job.dir).map_or(String::from("no evaluation"), |(step, ret)| {
+                        format!("return {ret:.3} at step {step}")
+                    });
+                    eprintln!(
+                        "sweep: [{finished}/{total}] {dataset} / {method} / seed {seed}: {score} ({secs:.0} s, {:.0} s in all)",
+                        started.elapsed().as_secs_f64()
+                    );
+                } else {
+                    eprintln!(
+                        "sweep: [{finished}/{total}] {dataset} / {method} / seed {seed} FAILED ({}): see {}",
+                        crate::supervise::describe(status),
+                        r.job.dir.join("log.txt").display()
+                    );
+                    failed.push(r.job.dir);
+                }
+            } else {
+                i += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    eprintln!("sweep: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());
+    if !failed.is_empty() {
+        bail!(
+            "{} runs failed (the same command retries them): {}",
+            failed.len(),
+            failed.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    Ok(0)
+}
+
+/// One preparatory command, its output into `log`; an error names the log.
+fn step(exe: &Path, args: &[String], log: &Path) -> Result<()> {
+    let file = std::fs::OpenOptions::new().create(true).append(true).open(log)?;
+    let status = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(file.try_clone()?)
+        .stderr(file)
+        .status()
+        .with_context(|| format!("running offcomm {}", args.join(" ")))?;
+    if !status.success() {
+        bail!(
+            "offcomm {} failed ({}): see {}",
+            args.join(" "),
+            crate::supervise::describe(status),
+            log.display()
+        );
+    }
+    Ok(())
+}
+
+/// The last row of a run's `eval.csv`: (step, mean return).
+pub fn last_eval(run: &Path) -> Option<(u64, f64)> {
+    let (_, rows) = offcomm_learner::curve::read_csv(&run.join("learner").join("eval.csv")).ok()?;
+    rows.last().map(|r| (r[0] as u64, r[2]))
+}

@@ -1,0 +1,90 @@
+//! Every sweep in config/sweeps/ runs at tiny sizes (one seed, a handful of episodes and steps),
+//! so the experiment files never rot; a second run redoes nothing; `offcomm report` tabulates
+//! every dataset and method with the paper's numbers.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use crate::support::*;
+
+const LIMIT: Duration = Duration::from_secs(400);
+
+const TINY: &[&str] = &[
+    "collect.episodes=8",
+    "actors.count=1",
+    "learner.steps=4",
+    "learner.eval_every=2",
+    "learner.checkpoint_every=2",
+    "learner.batch_size=4",
+    "learner.critic_hidden=16",
+    "learner.rnn_hidden=8",
+    "learner.comm_hidden=8",
+    "eval.episodes=2",
+];
+
+fn offcomm(cwd: &Path, args: &[String]) -> std::process::Output {
+    let mut cmd = Command::new(BIN);
+    cmd.current_dir(cwd).args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    wait_output(cmd.spawn().unwrap(), LIMIT)
+}
+
+fn sweeps() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join("sweeps");
+    let mut all: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    all.retain(|p| p.extension().is_some_and(|x| x == "toml"));
+    all.sort();
+    all
+}
+
+#[test]
+fn every_sweep_runs_tiny_resumes_and_reports() {
+    let all = sweeps();
+    assert!(all.len() >= 4, "{all:?}");
+    for file in all {
+        // The working directory is a temporary folder: prepare runs (the medium policy) write
+        // their runs/ there, where the medium configs look for it.
+        let cwd = tempfile::tempdir().unwrap();
+        let out = cwd.path().join("sweep");
+        let mut args =
+            vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.display().to_string()];
+        args.extend(["--seeds".to_string(), "1".into()]);
+        for kv in TINY {
+            args.extend(["--set".to_string(), kv.to_string()]);
+        }
+        let first = offcomm(cwd.path(), &args);
+        assert_success(&first);
+        let text = std::fs::read_to_string(&file).unwrap();
+        let methods = text.matches("[[sweep.methods]]").count();
+        let datasets = text.matches("[[sweep.datasets]]").count();
+        let done = walk(&out).into_iter().filter(|p| p.ends_with("done")).count();
+        assert_eq!(done, methods * datasets, "{}: one finished run per dataset and method", file.display());
+        let again = offcomm(cwd.path(), &args);
+        assert_success(&again);
+        let log = String::from_utf8_lossy(&again.stderr);
+        assert!(log.contains(&format!("({done} done before)")), "{log}");
+
+        let report = offcomm(cwd.path(), &["report".to_string(), out.display().to_string()]);
+        assert_success(&report);
+        let md = String::from_utf8_lossy(&report.stdout);
+        for line in text.lines().filter_map(|l| l.strip_prefix("name = \"")) {
+            let name = line.trim_end_matches('"');
+            assert!(md.contains(name), "{}: report lacks {name}:\n{md}", file.display());
+        }
+        assert!(md.contains("(n = 1)") && out.join("report.md").exists(), "{md}");
+        assert_no_leftovers(cwd.path());
+    }
+}
+
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
+}
