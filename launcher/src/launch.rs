@@ -259,9 +259,9 @@ pub fn train(cfg: &Config) -> Result<i32> {
     transport.cleanup_dead().context("removing what dead processes left in shared memory")?;
     let lc = &cfg.learner;
     eprintln!(
-        "offcomm: training {:?} (fusion {:?}) with ICQ for {} steps on {} episodes of {}, {} evaluation actor{}",
-        lc.method,
-        lc.fusion,
+        "offcomm: training {} (fusion {}) with ICQ for {} steps on {} episodes of {}, {} evaluation actor{}",
+        crate::scores::key_name(&lc.method),
+        crate::scores::key_name(&lc.fusion),
         lc.steps,
         stored.episodes,
         dir.display(),

@@ -117,7 +117,7 @@ fn load_run(dir: &Path) -> Result<Run> {
         Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| format!("{}/run.json", dir.display()))?,
         Err(_) => RunLabel {
             dataset: dir.file_name().unwrap_or_default().to_string_lossy().into_owned(),
-            method: format!("{:?}", cfg.learner.method).to_lowercase(),
+            method: crate::scores::key_name(&cfg.learner.method),
             seed: cfg.learner.seed,
         },
     };
@@ -244,30 +244,39 @@ pub fn report(dirs: &[PathBuf]) -> Result<String> {
         writeln!(md, "\nNot evaluated yet (left out): {}", skipped.join(", "))?;
     }
 
-    // Head table (paper Table 5): mean shares over seeds.
-    let mut heads: BTreeMap<(String, String), Vec<&Shares>> = BTreeMap::new();
+    // Head table (paper Table 5). Which head is which is arbitrary in every seed (any
+    // permutation of the heads is the same model), so shares are not averaged by head index:
+    // per seed, each source's most probable head and its share.
+    let mut heads: BTreeMap<(String, String), Vec<(u64, &Shares)>> = BTreeMap::new();
     for r in &runs {
         if let Some(h) = &r.heads {
-            heads.entry((r.label.dataset.clone(), r.label.method.clone())).or_default().push(h);
+            heads
+                .entry((r.label.dataset.clone(), r.label.method.clone()))
+                .or_default()
+                .push((r.label.seed, h));
         }
     }
     if !heads.is_empty() {
         writeln!(md, "\n## Head classification (paper Table 5)\n")?;
-        writeln!(md, "Share of each source's messages whose most probable head is h, mean over seeds.\n")?;
-        writeln!(md, "| dataset | method | source | shares per head |")?;
+        writeln!(
+            md,
+            "Per seed, the head that most of each source's messages go to and that share (head numbers are arbitrary per seed; sources on different heads is the separation).\n"
+        )?;
+        writeln!(md, "| dataset | method | source | per seed: head, share |")?;
         writeln!(md, "|---|---|---|---|")?;
-        for ((dataset, method), tables) in &heads {
-            let sources: Vec<&String> = tables[0].keys().collect();
+        for ((dataset, method), mut tables) in heads {
+            tables.sort_by_key(|t| t.0);
+            let sources: Vec<String> = tables[0].1.keys().cloned().collect();
             for s in sources {
-                let rows: Vec<&Vec<f64>> = tables.iter().filter_map(|t| t.get(s)).collect();
-                let k = rows.iter().map(|r| r.len()).max().unwrap_or(0);
-                let shares: Vec<String> = (0..k)
-                    .map(|h| {
-                        let v: Vec<f64> = rows.iter().map(|r| r.get(h).copied().unwrap_or(0.0)).collect();
-                        format!("{:.0}%", 100.0 * mean_std(&v).0)
+                let cells: Vec<String> = tables
+                    .iter()
+                    .filter_map(|(seed, t)| {
+                        let row = t.get(&s)?;
+                        let (h, v) = row.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+                        Some(format!("seed {seed}: h{h} {:.0}%", 100.0 * v))
                     })
                     .collect();
-                writeln!(md, "| {dataset} | {method} | {s} | {} |", shares.join(" / "))?;
+                writeln!(md, "| {dataset} | {method} | {s} | {} |", cells.join("; "))?;
             }
         }
     }

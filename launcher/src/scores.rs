@@ -7,6 +7,14 @@ use anyhow::Result;
 use offcomm_learner::curve::read_csv;
 use offcomm_settings::Config;
 
+/// A config value as the config spells it (`mhci`, `learned_no_extra`).
+pub fn key_name<T: serde::Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => String::from("?"),
+    }
+}
+
 /// The scores of the run of `cfg`, as printed at the end of `offcomm train` and `run`.
 pub fn table(cfg: &Config) -> Result<String> {
     let dir = offcomm_learner::run::learner_dir(cfg);
@@ -15,11 +23,11 @@ pub fn table(cfg: &Config) -> Result<String> {
     let spec = cfg.env.build()?.spec();
     writeln!(
         out,
-        "\n{} on {}: {:?} (fusion {:?}) + ICQ, {} steps, batch {}",
+        "\n{} on {}: {} (fusion {}) + ICQ, {} steps, batch {}",
         cfg.out_dir().display(),
         spec.name,
-        lc.method,
-        lc.fusion,
+        crate::scores::key_name(&lc.method),
+        crate::scores::key_name(&lc.fusion),
         lc.steps,
         lc.batch_size
     )?;
