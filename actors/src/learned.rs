@@ -12,7 +12,7 @@ use offcomm_settings::{topics, Config};
 use offcomm_transport::Transport;
 use offcomm_wire::{EnvSpec, EvalResult, Message, Weights};
 
-use crate::{episode_seed, stopped};
+use crate::episode_seed;
 
 /// Keeps evaluation seeds apart from collection's: collection resets episode k with
 /// `episode_seed(collect.seed, k)`, evaluation with `episode_seed(eval.seed ^ EVAL_DOMAIN, k)`.
@@ -121,7 +121,7 @@ pub fn run_evaluator(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<u64> {
     let mut scored = 0;
     let mut idle_since = Instant::now();
     loop {
-        if stop.load(Ordering::Relaxed) || stopped(control.as_mut())? {
+        if stop.load(Ordering::Relaxed) || topics::stop_requested(control.as_mut())? {
             return Ok(scored);
         }
         let mut latest = None;

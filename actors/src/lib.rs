@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 pub mod learned;
 
-use offcomm_envs::{make_source, run_episode, try_run_episode, Env, Source};
+use offcomm_envs::{make_source, try_run_episode, Env, Source};
 use offcomm_settings::{topics, Config};
-use offcomm_transport::{Publisher, Subscriber, Transport};
+use offcomm_transport::{Publisher, Transport};
 use offcomm_wire::{Ack, AckStatus, Control, Message};
 
 /// The seed that episode `k` of a collection with base seed `base` resets its environment with
@@ -78,7 +78,7 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
     // the server first (it may still be starting, or restarting after a crash).
     let deadline = Instant::now() + SERVER_WAIT;
     while !episodes.wait_for_subscriber(Duration::from_millis(200))? {
-        if stop.load(Ordering::Relaxed) || stopped(control.as_mut())? {
+        if stop.load(Ordering::Relaxed) || topics::stop_requested(control.as_mut())? {
             return Ok(ActorSummary::default());
         }
         anyhow::ensure!(
@@ -95,7 +95,7 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
     let mut window: BTreeMap<u64, InFlight> = BTreeMap::new();
     let mut summary = ActorSummary::default();
     loop {
-        if stop.load(Ordering::Relaxed) || stopped(control.as_mut())? {
+        if stop.load(Ordering::Relaxed) || topics::stop_requested(control.as_mut())? {
             break;
         }
         while window.len() < in_flight && !summary.server_full {
@@ -103,12 +103,11 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
             let which = (k % sources.len() as u64) as usize;
             let source = sources[which].as_mut();
             let seed = episode_seed(cfg.collect.seed, k);
-            let frame = if cfg.collect.sources[which] == MEDIUM {
-                // A learned policy's output is not trusted: a bad episode is an error, not a panic.
-                try_run_episode(env.as_mut(), source, seed, id, k)?.encode()
-            } else {
-                run_episode(env.as_mut(), source, seed, id, k).encode()
-            };
+            // Whatever the source (a learned one's output is not trusted), an episode that fails
+            // validation is an error naming it, not a panic.
+            let frame = try_run_episode(env.as_mut(), source, seed, id, k)
+                .with_context(|| format!("episode {k} of source `{}`", cfg.collect.sources[which]))?
+                .encode();
             episodes.send(&frame).context("sending an episode")?;
             window.insert(k, InFlight { frame, sent: Instant::now() });
         }
@@ -175,13 +174,6 @@ pub fn build_source(cfg: &Config, name: &str) -> Result<Box<dyn Source>> {
         return Ok(Box::new(learned::LearnedSource::new(&weights, &spec, MEDIUM)?));
     }
     Ok(make_source(name, &cfg.env)?)
-}
-
-/// True once a `Stop` was published on the control topic.
-pub(crate) fn stopped(control: &mut dyn Subscriber) -> Result<bool> {
-    let mut stop = false;
-    while control.recv(Duration::ZERO, &mut |b| stop |= Control::decode(b) == Ok(Control::Stop))? {}
-    Ok(stop)
 }
 
 /// Sends `Stop` to every process of the run.

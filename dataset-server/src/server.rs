@@ -231,12 +231,7 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
                 *snapshot.lock().unwrap() = state.status();
                 state.status_behind = false;
             }
-            let mut stop_msg = false;
-            while control
-                .recv(Duration::ZERO, &mut |b| stop_msg |= Control::decode(b) == Ok(Control::Stop))?
-            {
-            }
-            if stop_msg || stop.load(Ordering::Relaxed) {
+            if topics::stop_requested(control.as_mut())? || stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
         }

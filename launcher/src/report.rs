@@ -123,20 +123,9 @@ fn load_run(dir: &Path) -> Result<Run> {
     };
     let (_, rows) = read_csv(&dir.join("learner").join("eval.csv"))?;
     let curve = rows.iter().filter(|r| r.len() > 2 && r[2].is_finite()).map(|r| (r[0], r[2])).collect();
-    let heads = read_heads(&dir.join("learner").join("heads.csv"));
+    let heads = offcomm_learner::run::read_heads(&dir.join("learner").join("heads.csv"))
+        .map(|rows| rows.into_iter().map(|r| (r.source, r.shares)).collect());
     Ok(Run { dir: dir.to_path_buf(), label, cfg, curve, heads })
-}
-
-fn read_heads(path: &Path) -> Option<Shares> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let mut out = BTreeMap::new();
-    for line in text.lines().skip(1) {
-        let mut f = line.split(',');
-        let source = f.next()?.to_string();
-        let shares: Vec<f64> = f.skip(1).filter_map(|v| v.parse().ok()).collect();
-        out.insert(source, shares);
-    }
-    Some(out)
 }
 
 /// The expert's mean return on the run's evaluation seeds (cached per environment config).

@@ -53,24 +53,14 @@ pub fn table(cfg: &Config) -> Result<String> {
             writeln!(out)?;
         }
     }
-    if let Ok((header, rows)) = read_csv(&dir.join("heads.csv")) {
+    if let Some(rows) = offcomm_learner::run::read_heads(&dir.join("heads.csv")) {
         writeln!(out, "\nshare of each source's messages per head (paper Table 5):")?;
-        let text = std::fs::read_to_string(dir.join("heads.csv"))?;
-        let names: Vec<&str> = text.lines().skip(1).map(|l| l.split(',').next().unwrap_or("")).collect();
-        writeln!(
-            out,
-            "{:>10} {:>9}{}",
-            "source",
-            "messages",
-            header[2..].iter().map(|h| format!(" {h:>7}")).collect::<String>()
-        )?;
-        for (name, r) in names.iter().zip(&rows) {
-            writeln!(
-                out,
-                "{name:>10} {:>9}{}",
-                r[1],
-                r[2..].iter().map(|v| format!(" {:>6.1}%", 100.0 * v)).collect::<String>()
-            )?;
+        let k = rows.iter().map(|r| r.shares.len()).max().unwrap_or(0);
+        let heads: String = (0..k).map(|h| format!(" {:>7}", format!("head{h}"))).collect();
+        writeln!(out, "{:>10} {:>9}{heads}", "source", "messages")?;
+        for r in &rows {
+            let shares: String = r.shares.iter().map(|v| format!(" {:>6.1}%", 100.0 * v)).collect();
+            writeln!(out, "{:>10} {:>9}{shares}", r.source, r.messages)?;
         }
     }
     writeln!(

@@ -168,13 +168,6 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
         }
     }
     s.set.extend(extra.iter().cloned());
-    let with_sets = |mut args: Vec<String>| {
-        for kv in extra {
-            args.push("--set".into());
-            args.push(kv.clone());
-        }
-        args
-    };
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::copy(path, out.join("sweep.toml")).context("copying the sweep file beside its outputs")?;
     let exe = std::env::current_exe().context("locating the offcomm executable")?;
@@ -189,7 +182,7 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
         eprintln!("sweep: preparing {}", p.config.display());
         step(
             &exe,
-            &with_sets(vec!["run".into(), p.config.display().to_string()]),
+            &with_sets(vec!["run".into(), p.config.display().to_string()], extra),
             &out.join(format!("prepare-{stem}.log")),
         )?;
     }
@@ -201,16 +194,13 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
             eprintln!("sweep: collecting {} ({})", d.name, d.config.display());
             let log = dir.with_extension("log");
             std::fs::create_dir_all(&dir)?;
-            let mut args = vec![
+            let args = vec![
                 "collect".into(),
                 d.config.display().to_string(),
                 "--out".into(),
                 dir.display().to_string(),
             ];
-            for kv in extra.iter().chain(&d.set) {
-                args.extend(["--set".to_string(), kv.clone()]);
-            }
-            step(&exe, &args, &log)?;
+            step(&exe, &with_sets(args, extra.iter().chain(&d.set)), &log)?;
             let mut store = dir.join("dataset").display().to_string();
             if let Some(m) = &d.mask {
                 let masked = dir.join("masked");
@@ -261,17 +251,14 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
                     skipped += 1;
                     continue;
                 }
-                let mut args = vec![
+                let args = vec![
                     "train".to_string(),
                     d.config.display().to_string(),
                     "--out".into(),
                     dir.display().to_string(),
                 ];
                 let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
-                for kv in sets.iter().chain(&s.set).chain(&d.set).chain(&m.set) {
-                    args.push("--set".into());
-                    args.push(kv.clone());
-                }
+                let args = with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set));
                 todo.push_back(Job {
                     label: RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed },
                     dir,
@@ -356,6 +343,14 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
         );
     }
     Ok(0)
+}
+
+/// `args` followed by `--set KV` for each override.
+fn with_sets<'a>(mut args: Vec<String>, sets: impl IntoIterator<Item = &'a String>) -> Vec<String> {
+    for kv in sets {
+        args.extend(["--set".to_string(), kv.clone()]);
+    }
+    args
 }
 
 /// One preparatory command, its output into `log`; an error names the log.

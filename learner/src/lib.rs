@@ -8,7 +8,9 @@
 //! - [`losses`]: TD(lambda), the softmax over the batch, the policy with its epsilon floor;
 //! - [`trainer`]: one [`Trainer`] step trains the communication, the policy and the critic;
 //! - [`policy`]: the [`Policy`] runner actors use, pure inference;
-//! - [`config`]: [`LearnerConfig`], the `[learner]` section.
+//! - [`run`]: the learner process (batches, weights, scores, CSVs, checkpoints, resume) and
+//!   [`curve`], its `curve.png`;
+//! - [`config`]: [`LearnerConfig`], the `[learner]` section (defined in `offcomm-settings`).
 //!
 //! Every process calls [`init_torch`] (the trainer and the policy runner do) before tensor work.
 

@@ -24,8 +24,8 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use offcomm_dataset::batches::{BatchClient, BatchClientOptions};
 use offcomm_settings::{topics, Config};
-use offcomm_transport::{Publisher, Subscriber, Transport};
-use offcomm_wire::{Control, EvalResult, Message, Weights};
+use offcomm_transport::{Subscriber, Transport};
+use offcomm_wire::{EvalResult, Message, Weights};
 
 use crate::{HeadCounts, StepStats, Trainer};
 
@@ -104,16 +104,10 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
     let mut scores = Scores { want: cfg.eval.episodes, pending: None, got: BTreeMap::new() };
     let mut last_eval = None;
 
-    let publish = |trainer: &Trainer, weights: &mut Box<dyn Publisher>| -> Result<Vec<u8>> {
-        let frame = Weights {
-            version: trainer.steps(),
-            spec: spec.clone(),
-            learner: learner_json.clone(),
-            blob: trainer.export_weights()?,
-        }
-        .encode();
-        weights.send(&frame).context("publishing weights")?;
-        Ok(frame)
+    let frame = |trainer: &Trainer| -> Result<Vec<u8>> {
+        let blob = trainer.export_weights()?;
+        Ok(Weights { version: trainer.steps(), spec: spec.clone(), learner: learner_json.clone(), blob }
+            .encode())
     };
 
     let mut progress = Ticker::new(lc.steps);
@@ -122,21 +116,17 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
     loop {
         let s = trainer.steps();
         if evaluating && (s.is_multiple_of(lc.eval_every) || s == lc.steps) && scores.pending != Some(s) {
-            if let Some(p) = scores.wait(results.as_mut(), control.as_mut(), stop)? {
-                evals.row(p.step, &p.fields())?;
-                evals.flush()?;
-                last_eval = Some(p);
-            } else if scores.pending.is_some() {
+            if !settle(&mut scores, results.as_mut(), control.as_mut(), stop, &mut evals, &mut last_eval)? {
                 interrupted = true;
                 break;
             }
-            publish(&trainer, &mut weights)?;
+            weights.send(&frame(&trainer)?).context("publishing weights")?;
             scores.start(s);
         }
         if s >= lc.steps {
             break;
         }
-        if stop.load(Ordering::Relaxed) || stopped(control.as_mut())? {
+        if stop.load(Ordering::Relaxed) || topics::stop_requested(control.as_mut())? {
             interrupted = true;
             break;
         }
@@ -146,17 +136,12 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
             log.row(stats.step, &train_fields(&stats))?;
         }
         if let Some(p) = scores.poll(results.as_mut())? {
-            evals.row(p.step, &p.fields())?;
-            evals.flush()?;
-            last_eval = Some(p);
+            record(&mut evals, &mut last_eval, p)?;
         }
         if stats.step.is_multiple_of(lc.checkpoint_every) {
             // Every version before the checkpoint is scored and on disk first: a learner that
             // resumes from it keeps the rows before it and publishes from it on.
-            if let Some(p) = scores.wait(results.as_mut(), control.as_mut(), stop)? {
-                evals.row(p.step, &p.fields())?;
-                last_eval = Some(p);
-            } else if scores.pending.is_some() {
+            if !settle(&mut scores, results.as_mut(), control.as_mut(), stop, &mut evals, &mut last_eval)? {
                 interrupted = true;
                 break;
             }
@@ -167,14 +152,10 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
         progress.tick(&stats, last_eval.as_ref());
         last = Some(stats);
     }
-    if !interrupted && scores.pending.is_some() {
-        match scores.wait(results.as_mut(), control.as_mut(), stop)? {
-            Some(p) => {
-                evals.row(p.step, &p.fields())?;
-                last_eval = Some(p);
-            }
-            None => interrupted = true,
-        }
+    if !interrupted
+        && !settle(&mut scores, results.as_mut(), control.as_mut(), stop, &mut evals, &mut last_eval)?
+    {
+        interrupted = true;
     }
     log.flush()?;
     evals.flush()?;
@@ -194,19 +175,12 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
         return Ok(RunSummary { steps: trainer.steps(), resumed_from, last_eval, heads: None, dir });
     }
 
-    // The end of a complete run: final weights, head table, curve.
-    let frame = if evaluating {
-        // Published at the last step already.
-        Weights {
-            version: trainer.steps(),
-            spec: spec.clone(),
-            learner: learner_json.clone(),
-            blob: trainer.export_weights()?,
-        }
-        .encode()
-    } else {
-        publish(&trainer, &mut weights)?
-    };
+    // The end of a complete run: final weights (already published when evaluating, at the
+    // last step), head table, curve.
+    let frame = frame(&trainer)?;
+    if !evaluating {
+        weights.send(&frame).context("publishing weights")?;
+    }
     write_atomic(&dir.join("policy.bin"), &frame)?;
     let heads = if lc.imitates() {
         let mut table = HeadCounts::default();
@@ -224,11 +198,28 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
     Ok(RunSummary { steps: trainer.steps(), resumed_from, last_eval, heads, dir })
 }
 
-/// True once a `Stop` was published on the control topic.
-fn stopped(control: &mut dyn Subscriber) -> Result<bool> {
-    let mut stop = false;
-    while control.recv(Duration::ZERO, &mut |b| stop |= Control::decode(b) == Ok(Control::Stop))? {}
-    Ok(stop)
+/// Waits until the version in flight (if any) is scored and records its row; false if a stop
+/// came first and it is still unscored.
+fn settle(
+    scores: &mut Scores,
+    results: &mut dyn Subscriber,
+    control: &mut dyn Subscriber,
+    stop: &AtomicBool,
+    evals: &mut Csv,
+    last: &mut Option<EvalPoint>,
+) -> Result<bool> {
+    if let Some(p) = scores.wait(results, control, stop)? {
+        record(evals, last, p)?;
+    }
+    Ok(scores.pending.is_none())
+}
+
+/// Writes an evaluation's row (on disk at once: rows are rare) and keeps it as the latest.
+fn record(evals: &mut Csv, last: &mut Option<EvalPoint>, p: EvalPoint) -> Result<()> {
+    evals.row(p.step, &p.fields())?;
+    evals.flush()?;
+    *last = Some(p);
+    Ok(())
 }
 
 /// The evaluation results of the version in flight, summed over the evaluation actors.
@@ -263,7 +254,7 @@ impl Scores {
             if let Some(p) = self.collect(results, Duration::from_millis(200))? {
                 return Ok(Some(p));
             }
-            if stop.load(Ordering::Relaxed) || stopped(control)? {
+            if stop.load(Ordering::Relaxed) || topics::stop_requested(control)? {
                 return Ok(None);
             }
             if Instant::now() > deadline {
@@ -414,6 +405,30 @@ fn heads_csv(table: &HeadCounts) -> String {
         out.push('\n');
     }
     out
+}
+
+/// One row of `heads.csv`: a source, its messages counted, and their share per head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeadRow {
+    pub source: String,
+    pub messages: u64,
+    pub shares: Vec<f64>,
+}
+
+/// Reads the `heads.csv` that `heads_csv` wrote; `None` if there is none (a method that
+/// does not imitate) or it is not of that form.
+pub fn read_heads(path: &Path) -> Option<Vec<HeadRow>> {
+    let text = std::fs::read_to_string(path).ok()?;
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let mut f = line.split(',');
+            let source = f.next()?.to_string();
+            let messages = f.next()?.parse().ok()?;
+            let shares = f.map(|v| v.parse().ok()).collect::<Option<Vec<f64>>>()?;
+            Some(HeadRow { source, messages, shares })
+        })
+        .collect()
 }
 
 /// Writes through a temporary file and a rename, so a reader never sees half a file.

@@ -1,6 +1,9 @@
 //! Topic names and options every process of a run agrees on.
 
-use offcomm_transport::{Delivery, TopicOpts};
+use std::time::Duration;
+
+use offcomm_transport::{Delivery, Subscriber, TopicOpts};
+use offcomm_wire::{Control, Message};
 
 pub const EPISODES: &str = "episodes";
 pub const CONTROL: &str = "control";
@@ -42,4 +45,12 @@ pub fn weights_opts() -> TopicOpts {
 /// Evaluation results: queued, a few per evaluation actor.
 pub fn eval_opts() -> TopicOpts {
     TopicOpts { delivery: Delivery::Queue { depth: 64 }, initial_max_len: 1024 }
+}
+
+/// Drains the control topic without waiting; true if a `Stop` was among what arrived (or is
+/// the latest value). Every process's loop asks this between units of work.
+pub fn stop_requested(control: &mut dyn Subscriber) -> offcomm_transport::Result<bool> {
+    let mut stop = false;
+    while control.recv(Duration::ZERO, &mut |b| stop |= Control::decode(b) == Ok(Control::Stop))? {}
+    Ok(stop)
 }
