@@ -2,6 +2,7 @@
 //! a run from one config, and the entry points of each process role.
 
 pub mod cli;
+pub mod grid;
 mod launch;
 pub mod report;
 mod scores;
@@ -110,7 +111,14 @@ pub fn run(cli: Cli) -> Result<i32> {
             Ok(0)
         }
         Command::Sweep { file, out, sets, seeds } => {
-            sweep::run(&file, out.as_deref(), &sets, seeds.as_deref())
+            if grid::is_grid(&file) {
+                if seeds.is_some() {
+                    bail!("{}: a grid has runs per cell, not seeds: use --set grid.runs=N", file.display());
+                }
+                grid::run(&file, out.as_deref(), &sets)
+            } else {
+                sweep::run(&file, out.as_deref(), &sets, seeds.as_deref())
+            }
         }
     }
 }

@@ -150,7 +150,7 @@ fn expert_return(cfg: &Config, cache: &mut Vec<(String, f64)>) -> Result<f64> {
     Ok(v)
 }
 
-fn mean_std(xs: &[f64]) -> (f64, f64) {
+pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;
     let mean = xs.iter().sum::<f64>() / n;
     let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
@@ -158,8 +158,27 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
 }
 
 /// Makes the report of the runs under `dirs`, writes it (and its figures) into each of them,
-/// and returns the markdown.
+/// and returns the markdown. A grid folder (`offcomm sweep` of a grid file: `grid.toml` and
+/// `runs.csv`) gets its accuracy tables and heat maps instead ([`crate::grid::report`]).
 pub fn report(dirs: &[PathBuf]) -> Result<String> {
+    let (grids, others): (Vec<PathBuf>, Vec<PathBuf>) =
+        dirs.iter().cloned().partition(|d| d.join("grid.toml").exists());
+    let mut md = String::new();
+    for g in &grids {
+        let (text, figure) = crate::grid::report(g)?;
+        std::fs::write(g.join("report.md"), &text)
+            .with_context(|| format!("writing {}/report.md", g.display()))?;
+        figure.write_png(&g.join("grid.png")).with_context(|| format!("writing {}/grid.png", g.display()))?;
+        md.push_str(&text);
+    }
+    if !others.is_empty() {
+        md.push_str(&training_report(&others)?);
+    }
+    Ok(md)
+}
+
+/// The report of training runs (every folder but grids).
+fn training_report(dirs: &[PathBuf]) -> Result<String> {
     let mut found = Vec::new();
     for d in dirs {
         if !d.is_dir() {

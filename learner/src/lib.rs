@@ -22,6 +22,7 @@ pub mod config {
 }
 pub mod critic;
 pub mod curve;
+pub mod game;
 mod inputs;
 mod layers;
 pub mod losses;

@@ -42,6 +42,10 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
     let all = sweeps();
     assert!(all.len() >= 4, "{all:?}");
     for file in all {
+        if std::fs::read_to_string(&file).unwrap().contains("[grid]") {
+            grid_runs_tiny_resumes_and_reports(&file);
+            continue;
+        }
         // The working directory is a temporary folder: prepare runs (the medium policy) write
         // their runs/ there, where the medium configs look for it.
         let cwd = tempfile::tempdir().unwrap();
@@ -74,6 +78,46 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
         assert!(md.contains("(n = 1)") && out.join("report.md").exists(), "{md}");
         assert_no_leftovers(cwd.path());
     }
+}
+
+/// A figure's grid at tiny size: two cells of each row count, two runs each, a few steps.
+fn grid_runs_tiny_resumes_and_reports(file: &Path) {
+    let cwd = tempfile::tempdir().unwrap();
+    let out = cwd.path().join("grid");
+    let mut args =
+        vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.display().to_string()];
+    for kv in [
+        "grid.agents=[2, 3]",
+        "grid.runs=2",
+        "grid.size=64",
+        "grid.eval_size=32",
+        "grid.hidden=8",
+        "grid.max_steps=20",
+        "grid.eval_every=5",
+        "grid.patience=2",
+    ] {
+        args.extend(["--set".to_string(), kv.to_string()]);
+    }
+    let first = offcomm(cwd.path(), &args);
+    assert_success(&first);
+    let rows = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+    let cells = rows
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').take(2).collect::<Vec<_>>())
+        .collect::<std::collections::BTreeSet<_>>();
+    assert!(!cells.is_empty(), "{}: no cell ran:\n{rows}", file.display());
+    // every cell: 2 runs x 2 methods
+    assert_eq!(rows.lines().count() - 1, cells.len() * 4, "{rows}");
+    let again = offcomm(cwd.path(), &args);
+    assert_success(&again);
+    let log = String::from_utf8_lossy(&again.stderr);
+    assert!(log.contains(&format!("({} runs done before)", cells.len() * 2)), "{log}");
+    let report = offcomm(cwd.path(), &["report".to_string(), out.display().to_string()]);
+    assert_success(&report);
+    let md = String::from_utf8_lossy(&report.stdout);
+    assert!(md.contains("fit - scratch") && md.contains("(n = 2)"), "{md}");
+    assert!(out.join("grid.png").exists() && out.join("report.md").exists());
 }
 
 fn walk(dir: &Path) -> Vec<PathBuf> {

@@ -1,0 +1,551 @@
+//! The imaginary game's grids (paper Figures 1, 6 and 7): evaluation accuracy over a grid of
+//! agent counts n and state dimensions p, fitting the dataset communication against learning it
+//! from scratch, many runs per cell, each on a freshly drawn game and dataset.
+//!
+//! A grid file (`offcomm sweep` runs it, like a sweep file):
+//!
+//! ```toml
+//! # config/sweeps/figure1-game.toml
+//! [grid]
+//! agents = [2, 4, 6, 8, 10]     # n, the rows
+//! p = [4, 8, 12, 16, 20]        # the columns; cells with n q < p are left out
+//! q = 2
+//! size = 1000                   # dataset episodes per run (full batch)
+//! runs = 100                    # per cell, each a new game (game_seed) and dataset
+//! methods = ["fit", "scratch"]
+//! parallel = 2                  # worker threads, one libtorch thread each
+//! # hidden = 64, lr = 0.1, patience = 30, eval_every = 1, max_steps = 5000, eval_size = 1000, seed = 0
+//! ```
+//!
+//! Run r of cell (n, p) draws its game from `game_seed = mix(seed, n, p, r)` and collects its
+//! datasets with the game's `dataset` source through the same episode code the actors run
+//! ([`offcomm_envs::run_episode`]), in process: `size` training episodes, `eval_size` for early
+//! stopping and `eval_size` for the reported test accuracy, on three disjoint seed ranges. Every
+//! method trains on the same game and data from the same initial weights, so the comparison is
+//! paired. Each finished run is appended to `<out>/runs.csv` (flushed), so an interrupted grid
+//! resumes where it stopped; `offcomm report <out>` draws the heat maps.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::{mpsc, Mutex};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use offcomm_envs::{Game, GameConfig, GameDataset};
+use offcomm_learner::game::{train_game, GameData, GameMethod, GameResult, GameTraining};
+use offcomm_plots::HeatMap;
+use serde::Deserialize;
+
+use crate::signals;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    grid: Grid,
+}
+
+/// The `[grid]` table.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Grid {
+    pub agents: Vec<u32>,
+    pub p: Vec<u32>,
+    #[serde(default = "default_q")]
+    pub q: u32,
+    #[serde(default = "default_size")]
+    pub size: u32,
+    #[serde(default = "default_size")]
+    pub eval_size: u32,
+    #[serde(default = "default_runs")]
+    pub runs: u32,
+    #[serde(default = "default_methods")]
+    pub methods: Vec<String>,
+    #[serde(default)]
+    pub parallel: Option<usize>,
+    #[serde(default = "default_hidden")]
+    pub hidden: i64,
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    #[serde(default = "default_patience")]
+    pub patience: u32,
+    #[serde(default = "default_eval_every")]
+    pub eval_every: u32,
+    #[serde(default = "default_max_steps")]
+    pub max_steps: u32,
+    #[serde(default)]
+    pub seed: u64,
+    /// Output folder [default: runs/<file name>].
+    #[serde(default)]
+    pub out: Option<PathBuf>,
+}
+
+fn default_q() -> u32 {
+    2
+}
+fn default_size() -> u32 {
+    1000
+}
+fn default_runs() -> u32 {
+    100
+}
+fn default_methods() -> Vec<String> {
+    vec!["fit".into(), "scratch".into()]
+}
+fn default_hidden() -> i64 {
+    GameTraining::default().hidden
+}
+fn default_lr() -> f64 {
+    GameTraining::default().lr
+}
+fn default_patience() -> u32 {
+    GameTraining::default().patience
+}
+fn default_eval_every() -> u32 {
+    GameTraining::default().eval_every
+}
+fn default_max_steps() -> u32 {
+    GameTraining::default().max_steps
+}
+
+/// Whether `path` is a grid file (has a `[grid]` table) rather than a sweep.
+pub fn is_grid(path: &Path) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.contains_key("grid"))
+}
+
+impl Grid {
+    /// The cells (n, p) the grid trains: those whose game is valid (`2q <= p <= n q`).
+    pub fn cells(&self) -> Vec<(u32, u32)> {
+        let mut cells = Vec::new();
+        for &n in &self.agents {
+            for &p in &self.p {
+                if self.game(n, p, 0).layout().is_ok() {
+                    cells.push((n, p));
+                }
+            }
+        }
+        cells
+    }
+
+    fn game(&self, n: u32, p: u32, game_seed: u64) -> GameConfig {
+        GameConfig { agents: n, p, q: self.q, comm_dim: None, game_seed }
+    }
+
+    fn training(&self) -> GameTraining {
+        GameTraining {
+            hidden: self.hidden,
+            lr: self.lr,
+            patience: self.patience,
+            eval_every: self.eval_every,
+            max_steps: self.max_steps,
+        }
+    }
+
+    fn methods(&self) -> Result<Vec<GameMethod>> {
+        self.methods
+            .iter()
+            .map(|m| {
+                GameMethod::parse(m).with_context(|| format!("unknown grid method `{m}`: use fit or scratch"))
+            })
+            .collect()
+    }
+}
+
+/// Reads a grid file; `out` overrides its `out`. Errors name the key.
+pub fn load(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<(Grid, PathBuf)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading the grid {}", path.display()))?;
+    let mut table: toml::Table =
+        text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+    for kv in sets {
+        let (key, value) =
+            kv.split_once('=').with_context(|| format!("--set {kv}: expected grid.KEY=VALUE"))?;
+        let key = key
+            .trim()
+            .strip_prefix("grid.")
+            .with_context(|| format!("--set {kv}: a grid takes grid.KEY=VALUE"))?;
+        let value: toml::Value = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
+        let Some(toml::Value::Table(grid)) = table.get_mut("grid") else {
+            bail!("{}: no [grid] table", path.display())
+        };
+        grid.insert(key.to_string(), value);
+    }
+    let file: File = toml::Value::Table(table)
+        .try_into()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
+    let g = file.grid;
+    if g.agents.is_empty() || g.p.is_empty() || g.runs == 0 || g.size == 0 || g.eval_size == 0 {
+        bail!("{}: a grid needs agents, p, runs, size and eval_size, none empty or 0", path.display());
+    }
+    if g.hidden < 1 || !(g.lr > 0.0 && g.lr.is_finite()) || g.patience == 0 || g.eval_every == 0 {
+        bail!("{}: hidden, lr, patience and eval_every must be positive", path.display());
+    }
+    g.methods()?;
+    if g.cells().is_empty() {
+        bail!("{}: no valid cell (each needs 2q <= p <= n q, q = {})", path.display(), g.q);
+    }
+    let out = match out.map(Path::to_path_buf).or(g.out.clone()) {
+        Some(o) => o,
+        None => PathBuf::from("runs").join(path.file_stem().unwrap_or_default()),
+    };
+    let out = if out.is_absolute() { out } else { std::env::current_dir()?.join(out) };
+    Ok((g, out))
+}
+
+/// SplitMix64 of the inputs: the seed of one run's game, data and networks.
+fn mix(parts: &[u64]) -> u64 {
+    let mut h = 0x9E37_79B9_7F4A_7C15u64;
+    for &p in parts {
+        h ^= p;
+        h = h.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = h;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h = z ^ (z >> 31);
+    }
+    h
+}
+
+/// `count` episodes of the game's dataset source on seeds `first..first + count`.
+fn collect(game: &mut Game, source: &mut GameDataset, first: u64, count: u32) -> Result<GameData> {
+    let eps: Vec<_> =
+        (0..u64::from(count)).map(|k| offcomm_envs::run_episode(game, source, first + k, 0, k)).collect();
+    GameData::from_episodes(&eps).map_err(|e| anyhow::anyhow!("game dataset: {e}"))
+}
+
+/// One finished run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub n: u32,
+    pub p: u32,
+    pub method: String,
+    pub run: u32,
+    pub result: GameResult,
+}
+
+const HEADER: &str = "n,p,method,run,accuracy,best_eval,best_step,steps";
+
+impl Row {
+    fn csv(&self) -> String {
+        let r = &self.result;
+        format!(
+            "{},{},{},{},{:.6},{:.6},{},{}",
+            self.n, self.p, self.method, self.run, r.accuracy, r.best_eval, r.best_step, r.steps
+        )
+    }
+
+    fn parse(line: &str) -> Option<Row> {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 8 {
+            return None;
+        }
+        Some(Row {
+            n: f[0].parse().ok()?,
+            p: f[1].parse().ok()?,
+            method: f[2].to_string(),
+            run: f[3].parse().ok()?,
+            result: GameResult {
+                accuracy: f[4].parse().ok()?,
+                best_eval: f[5].parse().ok()?,
+                best_step: f[6].parse().ok()?,
+                steps: f[7].parse().ok()?,
+            },
+        })
+    }
+}
+
+/// The rows of `<dir>/runs.csv`; a torn last line (an interrupted write) is left out.
+pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
+    let path = dir.join("runs.csv");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let mut lines = text.lines();
+    match lines.next() {
+        Some(h) if h == HEADER => {}
+        None => return Ok(Vec::new()),
+        Some(h) => bail!("{}: unexpected header `{h}`", path.display()),
+    }
+    Ok(lines.filter_map(Row::parse).collect())
+}
+
+/// Trains every method on run `run` of cell (n, p).
+fn one_run(g: &Grid, methods: &[GameMethod], n: u32, p: u32, run: u32) -> Result<Vec<Row>> {
+    let base = mix(&[g.seed, u64::from(n), u64::from(p), u64::from(run)]);
+    let cfg = g.game(n, p, base);
+    let mut game = Game::new(&cfg)?;
+    let mut source = GameDataset::new(game.layout().clone());
+    let train = collect(&mut game, &mut source, 0, g.size)?;
+    let eval = collect(&mut game, &mut source, 1 << 40, g.eval_size)?;
+    let test = collect(&mut game, &mut source, 2 << 40, g.eval_size)?;
+    let training = g.training();
+    Ok(methods
+        .iter()
+        .map(|&m| Row {
+            n,
+            p,
+            method: m.name().to_string(),
+            run,
+            result: train_game(&train, &eval, &test, m, &training, mix(&[base, 1])),
+        })
+        .collect())
+}
+
+/// Runs the grid; returns the exit code (0 done, 130 interrupted).
+pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
+    let stop = signals::install();
+    let (g, out) = load(path, out, sets)?;
+    let methods = g.methods()?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // The resolved grid beside its outputs.
+    std::fs::write(out.join("grid.toml"), format!("# {}\n{}", path.display(), resolved(&g)))?;
+    let done: BTreeSet<(u32, u32, u32)> = {
+        let rows = read_rows(&out)?;
+        let mut per: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+        for r in &rows {
+            *per.entry((r.n, r.p, r.run)).or_default() += 1;
+        }
+        per.into_iter().filter(|&(_, c)| c >= methods.len()).map(|(k, _)| k).collect()
+    };
+    let csv_path = out.join("runs.csv");
+    let fresh = !csv_path.exists();
+    let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(&csv_path)?;
+    if fresh {
+        writeln!(csv, "{HEADER}")?;
+    }
+    let cells = g.cells();
+    // Run-major: every cell gets its run r before any gets r + 1, so an interrupted grid has
+    // about as many runs in every cell.
+    let todo: Vec<(u32, u32, u32)> = (0..g.runs)
+        .flat_map(|r| cells.iter().map(move |&(n, p)| (n, p, r)))
+        .filter(|k| !done.contains(k))
+        .collect();
+    let total = cells.len() as u64 * u64::from(g.runs);
+    let parallel = g.parallel.unwrap_or_else(crate::cores).max(1);
+    eprintln!(
+        "grid: {} cells x {} runs x {} methods ({} runs done before), {parallel} at a time, in {}",
+        cells.len(),
+        g.runs,
+        methods.len(),
+        done.len(),
+        out.display()
+    );
+    offcomm_learner::init_torch(1, "cpu")?;
+    let queue = Mutex::new(todo.into_iter());
+    let (tx, rx) = mpsc::channel::<Result<Vec<Row>>>();
+    let started = Instant::now();
+    let mut finished = done.len() as u64;
+    let mut per_cell: BTreeMap<(u32, u32), u32> = BTreeMap::new();
+    for &(n, p, _) in &done {
+        *per_cell.entry((n, p)).or_default() += 1;
+    }
+    let mut failure = None;
+    std::thread::scope(|scope| {
+        for _ in 0..parallel {
+            let tx = tx.clone();
+            let (queue, g, methods) = (&queue, &g, &methods);
+            scope.spawn(move || loop {
+                if stop.load(Ordering::SeqCst) {
+                    break;
+                }
+                let next = queue.lock().unwrap_or_else(|e| e.into_inner()).next();
+                let Some((n, p, r)) = next else { break };
+                if tx.send(one_run(g, methods, n, p, r)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        for result in rx {
+            match result {
+                Ok(rows) => {
+                    for row in &rows {
+                        let _ = writeln!(csv, "{}", row.csv());
+                    }
+                    let _ = csv.flush();
+                    finished += 1;
+                    let (n, p) = (rows[0].n, rows[0].p);
+                    let c = per_cell.entry((n, p)).or_default();
+                    *c += 1;
+                    let accs: Vec<String> = rows
+                        .iter()
+                        .map(|r| format!("{} {:.3} ({} steps)", r.method, r.result.accuracy, r.result.steps))
+                        .collect();
+                    eprintln!(
+                        "grid: [{finished}/{total}] n = {n}, p = {p}, run {}: {}",
+                        rows[0].run,
+                        accs.join(", ")
+                    );
+                    if *c == g.runs {
+                        eprintln!(
+                            "grid: cell n = {n}, p = {p} done: {} ({:.0} s in all)",
+                            cell_summary(&out, n, p).unwrap_or_default(),
+                            started.elapsed().as_secs_f64()
+                        );
+                    }
+                }
+                Err(e) => {
+                    stop.store(true, Ordering::SeqCst);
+                    failure.get_or_insert(e);
+                }
+            }
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e.context("a grid run failed; the finished runs are kept in runs.csv"));
+    }
+    if stop.load(Ordering::SeqCst) {
+        eprintln!("grid: interrupted; {finished}/{total} runs done; the same command resumes");
+        return Ok(130);
+    }
+    eprintln!("grid: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());
+    Ok(0)
+}
+
+fn resolved(g: &Grid) -> String {
+    format!(
+        "[grid]\nagents = {:?}\np = {:?}\nq = {}\nsize = {}\neval_size = {}\nruns = {}\nmethods = {:?}\nhidden = {}\nlr = {}\npatience = {}\neval_every = {}\nmax_steps = {}\nseed = {}\n",
+        g.agents, g.p, g.q, g.size, g.eval_size, g.runs, g.methods, g.hidden, g.lr, g.patience, g.eval_every, g.max_steps, g.seed
+    )
+}
+
+/// "fit 0.912 +- 0.050, scratch 0.801 +- 0.070 (100 runs)" for one cell.
+fn cell_summary(out: &Path, n: u32, p: u32) -> Result<String> {
+    let rows = read_rows(out)?;
+    let mut by: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| r.n == n && r.p == p) {
+        by.entry(&r.method).or_default().push(r.result.accuracy);
+    }
+    let runs = by.values().map(Vec::len).max().unwrap_or(0);
+    let parts: Vec<String> = by
+        .iter()
+        .map(|(m, v)| {
+            let (mean, std) = crate::report::mean_std(v);
+            format!("{m} {mean:.3} +- {std:.3}")
+        })
+        .collect();
+    Ok(format!("{} ({runs} runs)", parts.join(", ")))
+}
+
+/// The report of a grid folder: per method a table and heat map of the mean test accuracy per
+/// (n, p), and the difference fit - scratch; the figure is written as `grid.png`.
+pub fn report(dir: &Path) -> Result<(String, offcomm_plots::Image)> {
+    let rows = read_rows(dir)?;
+    if rows.is_empty() {
+        bail!("{}: no finished grid runs in runs.csv", dir.display());
+    }
+    let ns: Vec<u32> = rows.iter().map(|r| r.n).collect::<BTreeSet<_>>().into_iter().collect();
+    let ps: Vec<u32> = rows.iter().map(|r| r.p).collect::<BTreeSet<_>>().into_iter().collect();
+    let mut methods: Vec<String> = Vec::new();
+    let mut acc: BTreeMap<(String, u32, u32), Vec<f64>> = BTreeMap::new();
+    for r in &rows {
+        if !methods.contains(&r.method) {
+            methods.push(r.method.clone());
+        }
+        acc.entry((r.method.clone(), r.n, r.p)).or_default().push(r.result.accuracy);
+    }
+    let name = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    let mut md = String::new();
+    writeln!(md, "## {name}: evaluation accuracy over n (rows) and p (columns)\n")?;
+    writeln!(md, "Test accuracy at the best evaluation step, mean +- std over runs (each a new game and dataset); `-` where n q < p.\n")?;
+    let stats = |m: &str, n: u32, p: u32| acc.get(&(m.to_string(), n, p)).map(|v| crate::report::mean_std(v));
+    let mut maps = Vec::new();
+    for m in &methods {
+        writeln!(md, "**{m}**\n")?;
+        let values = table(&mut md, &ns, &ps, |n, p| {
+            let v = acc.get(&(m.clone(), n, p))?;
+            let (mean, std) = crate::report::mean_std(v);
+            Some((mean, format!("{mean:.3} +- {std:.3} (n = {})", v.len())))
+        })?;
+        maps.push(heat(format!("{name}: {m}"), &ns, &ps, values, Some((0.5, 1.0))));
+    }
+    if methods.iter().any(|m| m == "fit") && methods.iter().any(|m| m == "scratch") {
+        writeln!(md, "**fit - scratch** (mean accuracy difference; positive: fitting the dataset communication is better)\n")?;
+        let values = table(&mut md, &ns, &ps, |n, p| {
+            let (f, _) = stats("fit", n, p)?;
+            let (s, _) = stats("scratch", n, p)?;
+            Some((f - s, format!("{:+.3}", f - s)))
+        })?;
+        maps.push(heat(format!("{name}: fit - scratch"), &ns, &ps, values, None));
+    }
+    let images = maps.into_iter().map(|m| m.render(56)).collect::<Result<Vec<_>, _>>()?;
+    writeln!(md, "![grid.png](grid.png)\n")?;
+    Ok((md, offcomm_plots::row(&images, 24)))
+}
+
+/// A markdown table with a row per n and a column per p, `-` where `cell` has nothing; returns
+/// the values (NaN for the gaps) for a heat map.
+fn table(
+    md: &mut String,
+    ns: &[u32],
+    ps: &[u32],
+    cell: impl Fn(u32, u32) -> Option<(f64, String)>,
+) -> Result<Vec<Vec<f64>>> {
+    writeln!(md, "| n \\ p |{}", ps.iter().map(|p| format!(" {p} |")).collect::<String>())?;
+    writeln!(md, "|---|{}", "---|".repeat(ps.len()))?;
+    let mut values = Vec::new();
+    for &n in ns {
+        write!(md, "| {n} |")?;
+        let mut row = Vec::new();
+        for &p in ps {
+            let (v, text) = cell(n, p).unwrap_or((f64::NAN, "-".into()));
+            write!(md, " {text} |")?;
+            row.push(v);
+        }
+        writeln!(md)?;
+        values.push(row);
+    }
+    writeln!(md)?;
+    Ok(values)
+}
+
+fn heat(title: String, ns: &[u32], ps: &[u32], values: Vec<Vec<f64>>, range: Option<(f64, f64)>) -> HeatMap {
+    HeatMap {
+        title,
+        x_label: "p (state dimension)".into(),
+        y_label: "n (agents)".into(),
+        x_ticks: ps.iter().map(u32::to_string).collect(),
+        y_ticks: ns.iter().map(u32::to_string).collect(),
+        values,
+        range,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_round_trip_and_a_torn_line_is_left_out() {
+        let row = Row {
+            n: 4,
+            p: 8,
+            method: "fit".into(),
+            run: 3,
+            result: GameResult { accuracy: 0.75, best_eval: 0.8, best_step: 12, steps: 42 },
+        };
+        assert_eq!(Row::parse(&row.csv()), Some(row.clone()));
+        let dir = std::env::temp_dir().join(format!("offcomm-grid-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("runs.csv"), format!("{HEADER}\n{}\n4,8,fit,4,0.7", row.csv())).unwrap();
+        assert_eq!(read_rows(&dir).unwrap(), vec![row]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn invalid_cells_are_left_out() {
+        let g: Grid = toml::from_str::<File>("[grid]\nagents = [2, 4]\np = [4, 8]\n").unwrap().grid;
+        assert_eq!(g.cells(), vec![(2, 4), (4, 4), (4, 8)]);
+    }
+}
