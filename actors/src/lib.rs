@@ -19,7 +19,7 @@ pub mod learned;
 use offcomm_envs::{make_source, try_run_episode, Env, Source};
 use offcomm_settings::{topics, Config};
 use offcomm_transport::{Publisher, Transport};
-use offcomm_wire::{Ack, AckStatus, Control, Message};
+use offcomm_wire::{AckStatus, Acks, Control, Message};
 
 /// The seed that episode `k` of a collection with base seed `base` resets its environment with
 /// (SplitMix64 of both, so neighbouring k give unrelated seeds).
@@ -137,28 +137,33 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
 }
 
 fn handle_ack(bytes: &[u8], id: u32, window: &mut BTreeMap<u64, InFlight>, s: &mut ActorSummary) {
-    let ack = match Ack::decode(bytes) {
-        Ok(a) if a.actor_id == id => a,
-        Ok(a) => {
-            eprintln!("actor {id}: ignoring an ack addressed to actor {}", a.actor_id);
-            return;
+    let acks =
+        match Acks::decode(bytes)
+            .and_then(|a| if a.actor_id == id { a.entries().map(Some) } else { Ok(None) })
+        {
+            Ok(Some(acks)) => acks,
+            Ok(None) => {
+                eprintln!("actor {id}: ignoring acks addressed to another actor");
+                return;
+            }
+            Err(e) => {
+                eprintln!("actor {id}: ignoring a bad ack frame: {e}");
+                return;
+            }
+        };
+    for ack in acks {
+        if window.remove(&ack.seq).is_none() && ack.status != AckStatus::Full {
+            continue; // a second ack for a resent episode
         }
-        Err(e) => {
-            eprintln!("actor {id}: ignoring a bad ack: {e}");
-            return;
+        match ack.status {
+            AckStatus::Stored => s.stored += 1,
+            AckStatus::Duplicate => s.duplicates += 1,
+            AckStatus::Rejected(why) => {
+                s.rejected += 1;
+                eprintln!("actor {id}: episode {} rejected by the server: {why}", ack.seq);
+            }
+            AckStatus::Full => s.server_full = true,
         }
-    };
-    if window.remove(&ack.seq).is_none() && ack.status != AckStatus::Full {
-        return; // a second ack for a resent episode
-    }
-    match ack.status {
-        AckStatus::Stored => s.stored += 1,
-        AckStatus::Duplicate => s.duplicates += 1,
-        AckStatus::Rejected(why) => {
-            s.rejected += 1;
-            eprintln!("actor {id}: episode {} rejected by the server: {why}", ack.seq);
-        }
-        AckStatus::Full => s.server_full = true,
     }
 }
 

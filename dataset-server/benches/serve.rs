@@ -26,7 +26,7 @@ use offcomm_dataset::store::Dataset;
 use offcomm_envs::{make_source, run_episode};
 use offcomm_settings::{topics, Config};
 use offcomm_transport::Transport;
-use offcomm_wire::{Ack, AckStatus, BatchRequest, Message, SourceWeights};
+use offcomm_wire::{AckStatus, Acks, BatchRequest, Message, SourceWeights};
 
 const MIB: f64 = (1 << 20) as f64;
 const IN_FLIGHT: usize = 16;
@@ -67,10 +67,11 @@ fn publish(cfg: &Config, id: u32, frames: &[Vec<u8>]) {
             next += 1;
         }
         acks.recv(Duration::from_secs(10), &mut |b| {
-            let ack = Ack::decode(b).unwrap();
-            assert_eq!(ack.status, AckStatus::Stored);
-            if waiting.remove(&ack.seq) {
-                done += 1;
+            for ack in Acks::decode(b).unwrap().entries().unwrap() {
+                assert_eq!(ack.status, AckStatus::Stored);
+                if waiting.remove(&ack.seq) {
+                    done += 1;
+                }
             }
         })
         .unwrap();

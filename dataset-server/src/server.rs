@@ -1,6 +1,6 @@
 //! The dataset server process: receives episodes, validates them, stores them durably and
 //! acknowledges each one only once it is on disk (group commit: one sync for every episode that
-//! arrived together), answers status requests, and stops on a `Stop` or SIGTERM.
+//! arrived together, and one [`Acks`] frame per actor for them), answers status requests, and stops on a `Stop` or SIGTERM.
 //!
 //! One thread owns the store and the episode and ack endpoints; a second answers status
 //! requests from a snapshot that the first refreshes after every commit; a third answers batch
@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use offcomm_settings::{topics, Config};
 use offcomm_transport::{Publisher, Transport};
 use offcomm_wire::{
-    Ack, AckStatus, Control, EnvSpec, Episode, Message, ServerStatus, SourceCount, WireError,
+    Ack, AckStatus, Acks, Control, EnvSpec, Episode, Message, ServerStatus, SourceCount, WireError,
 };
 
 use crate::batches::{serve_batches, BatchService, BatchStats, Served};
@@ -218,15 +218,19 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
                 durable.store(state.store.durable_count() as u64, Ordering::Release);
                 *snapshot.lock().unwrap() = state.status();
                 state.status_behind = false;
-                for ack in state.pending.drain(..) {
-                    let publisher = match acks.entry(ack.actor_id) {
+                // One frame per actor for the whole commit.
+                state.pending.sort_by_key(|a| (a.actor_id, a.seq));
+                for group in state.pending.chunk_by(|a, b| a.actor_id == b.actor_id) {
+                    let actor_id = group[0].actor_id;
+                    let publisher = match acks.entry(actor_id) {
                         std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
                         std::collections::hash_map::Entry::Vacant(v) => v.insert(
-                            transport.publisher(&topics::acks(ack.actor_id), topics::ack_opts(in_flight))?,
+                            transport.publisher(&topics::acks(actor_id), topics::ack_opts(in_flight))?,
                         ),
                     };
-                    publisher.send(&ack.encode())?;
+                    publisher.send(&Acks::new(actor_id, group).encode())?;
                 }
+                state.pending.clear();
             } else if state.status_behind {
                 *snapshot.lock().unwrap() = state.status();
                 state.status_behind = false;

@@ -11,7 +11,7 @@ use offcomm_envs::{make_source, run_episode, Env};
 use offcomm_settings::{topics, Config};
 use offcomm_transport::{Client, Transport};
 use offcomm_wire::{
-    peek_kind, Ack, AckStatus, Batch, BatchError, BatchRequest, Kind, Message, ServerStatus, SourceWeights,
+    peek_kind, AckStatus, Acks, Batch, BatchError, BatchRequest, Kind, Message, ServerStatus, SourceWeights,
     StatusRequest,
 };
 
@@ -204,13 +204,14 @@ fn bad_frames_and_bad_requests_are_counted_and_never_stop_the_server() {
     while stored.len() < good as usize || refused.len() < 2 {
         assert!(Instant::now() < deadline, "acks so far: {stored:?}, {refused:?}");
         acks.recv(Duration::from_millis(100), &mut |b| {
-            let ack = Ack::decode(b).unwrap();
-            match ack.status {
-                AckStatus::Stored => {
-                    stored.insert(ack.seq);
+            for ack in Acks::decode(b).unwrap().entries().unwrap() {
+                match ack.status {
+                    AckStatus::Stored => {
+                        stored.insert(ack.seq);
+                    }
+                    AckStatus::Rejected(why) => refused.push((ack.seq, why)),
+                    other => panic!("unexpected ack {other:?}"),
                 }
-                AckStatus::Rejected(why) => refused.push((ack.seq, why)),
-                other => panic!("unexpected ack {other:?}"),
             }
         })
         .unwrap();

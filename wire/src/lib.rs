@@ -17,7 +17,7 @@ mod weights;
 pub use batch::{Batch, BatchRequest, SourceWeights};
 pub use episode::{EnvSpec, Episode, EpisodeBuilder, FrameMeta, Step};
 pub use messages::{
-    Ack, AckStatus, BatchError, Control, EvalResult, ServerStatus, SourceCount, StatusRequest,
+    Ack, AckStatus, Acks, BatchError, Control, EvalResult, ServerStatus, SourceCount, StatusRequest, MAX_ACKS,
 };
 pub use weights::Weights;
 
@@ -40,6 +40,7 @@ const PREFIX: usize = 12;
 #[repr(u16)]
 pub enum Kind {
     Episode = 1,
+    /// Retired: one frame per episode's ack (now [`Acks`]); the number stays taken.
     Ack = 2,
     Control = 3,
     StatusRequest = 4,
@@ -49,6 +50,7 @@ pub enum Kind {
     BatchRequest = 8,
     Batch = 9,
     BatchError = 10,
+    Acks = 11,
 }
 
 impl Kind {
@@ -65,6 +67,7 @@ impl Kind {
             8 => BatchRequest,
             9 => Batch,
             10 => BatchError,
+            11 => Acks,
             _ => return None,
         })
     }

@@ -2,9 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Kind, Message};
+use crate::{Kind, Message, WireError};
 
-/// The server's answer to one episode, sent back to the actor that produced it.
+/// The server's answer to one episode; the actor that produced it gets it inside an [`Acks`]
+/// frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Ack {
     pub actor_id: u32,
@@ -25,8 +26,69 @@ pub enum AckStatus {
     Full,
 }
 
-impl Message for Ack {
-    const KIND: Kind = Kind::Ack;
+/// Every answer of one group commit to one actor, in one frame: runs of consecutive stored
+/// sequence numbers, then every other answer. One publish per actor and commit instead of one
+/// per episode (the ack topic carries these).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Acks {
+    pub actor_id: u32,
+    /// Stored episodes as `(first seq, count)` runs.
+    pub stored: Vec<(u64, u64)>,
+    /// Duplicates, rejections and "full", in order.
+    pub others: Vec<(u64, AckStatus)>,
+}
+
+impl Message for Acks {
+    const KIND: Kind = Kind::Acks;
+}
+
+/// Most answers one [`Acks`] frame may stand for; a decoder refuses more.
+pub const MAX_ACKS: u64 = 1 << 20;
+
+impl Acks {
+    /// The frame for `acks`, all addressed to `actor_id`.
+    pub fn new(actor_id: u32, acks: &[Ack]) -> Acks {
+        let mut out = Acks { actor_id, stored: Vec::new(), others: Vec::new() };
+        for a in acks {
+            debug_assert_eq!(a.actor_id, actor_id);
+            match (&a.status, out.stored.last_mut()) {
+                (AckStatus::Stored, Some((first, count))) if *first + *count == a.seq => *count += 1,
+                (AckStatus::Stored, _) => out.stored.push((a.seq, 1)),
+                (other, _) => out.others.push((a.seq, other.clone())),
+            }
+        }
+        out
+    }
+
+    /// Every answer, checked: at most [`MAX_ACKS`] in all, no run past `u64::MAX`.
+    pub fn entries(&self) -> Result<Vec<Ack>, WireError> {
+        let mut total = self.others.len() as u64;
+        for (i, &(first, count)) in self.stored.iter().enumerate() {
+            total = total.saturating_add(count);
+            if total > MAX_ACKS {
+                return Err(WireError::TooLarge {
+                    got: total.min(usize::MAX as u64) as usize,
+                    limit: MAX_ACKS as usize,
+                });
+            }
+            if first.checked_add(count).is_none() {
+                return Err(WireError::OutOfRange {
+                    field: "stored",
+                    index: i,
+                    why: format!("run {first} + {count} overflows"),
+                });
+            }
+        }
+        let stored = self.stored.iter().flat_map(|&(first, count)| first..first + count);
+        let mut out: Vec<Ack> =
+            stored.map(|seq| Ack { actor_id: self.actor_id, seq, status: AckStatus::Stored }).collect();
+        out.extend(self.others.iter().map(|(seq, status)| Ack {
+            actor_id: self.actor_id,
+            seq: *seq,
+            status: status.clone(),
+        }));
+        Ok(out)
+    }
 }
 
 /// Launcher to every process.

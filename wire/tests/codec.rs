@@ -1,6 +1,8 @@
 //! The episode codec: round trips, and every kind of bad input refused with its typed error.
 
-use offcomm_wire::{Ack, AckStatus, Control, EnvSpec, Episode, EpisodeBuilder, Message, Step, WireError};
+use offcomm_wire::{
+    Ack, AckStatus, Acks, Control, EnvSpec, Episode, EpisodeBuilder, Message, Step, WireError, MAX_ACKS,
+};
 
 fn spec() -> EnvSpec {
     EnvSpec {
@@ -182,10 +184,32 @@ fn bad_header_values() {
 
 #[test]
 fn small_messages_round_trip_and_refuse_other_kinds() {
-    let ack = Ack { actor_id: 1, seq: 9, status: AckStatus::Rejected("bad".into()) };
-    assert_eq!(Ack::decode(&ack.encode()).unwrap(), ack);
-    assert!(matches!(Control::decode(&ack.encode()), Err(WireError::WrongKind { .. })));
-    assert!(matches!(Ack::decode(&episode(1).encode()), Err(WireError::WrongKind { .. })));
+    let ack = |seq, status| Ack { actor_id: 1, seq, status };
+    let answers = vec![
+        ack(3, AckStatus::Stored),
+        ack(4, AckStatus::Stored),
+        ack(5, AckStatus::Rejected("bad".into())),
+        ack(6, AckStatus::Stored),
+        ack(9, AckStatus::Stored),
+        ack(10, AckStatus::Duplicate),
+    ];
+    let acks = Acks::new(1, &answers);
+    assert_eq!(acks.stored, vec![(3, 2), (6, 1), (9, 1)]);
+    let back = Acks::decode(&acks.encode()).unwrap();
+    assert_eq!(back, acks);
+    let mut entries = back.entries().unwrap();
+    entries.sort_by_key(|a| a.seq);
+    assert_eq!(entries, answers);
+    assert!(matches!(Control::decode(&acks.encode()), Err(WireError::WrongKind { .. })));
+    assert!(matches!(Acks::decode(&episode(1).encode()), Err(WireError::WrongKind { .. })));
+}
+
+#[test]
+fn acks_that_stand_for_too_many_answers_are_refused() {
+    let huge = Acks { actor_id: 0, stored: vec![(0, MAX_ACKS + 1)], others: vec![] };
+    assert!(matches!(Acks::decode(&huge.encode()).unwrap().entries(), Err(WireError::TooLarge { .. })));
+    let wraps = Acks { actor_id: 0, stored: vec![(u64::MAX, 2)], others: vec![] };
+    assert!(matches!(wraps.entries(), Err(WireError::OutOfRange { .. })));
 }
 
 #[test]
