@@ -25,7 +25,7 @@ use offcomm_settings::Config;
 
 use crate::sweep::RunLabel;
 
-/// The paper's normalised scores (mean, std): Tables 1, 2 and 6, by dataset and column.
+/// The paper's normalised scores (mean, std): Tables 1, 2, 6 and 7, by dataset and column.
 const PAPER: &[(&str, &str, f64, f64)] = &[
     ("3b_vs_1h1m-medium-random", "MHCI", 38.1, 7.6),
     ("3b_vs_1h1m-medium-random", "scratch", 16.3, 4.8),
@@ -71,6 +71,11 @@ const PAPER: &[(&str, &str, f64, f64)] = &[
     ("Room-expert-expert-medium", "learned matrix", 64.8, 6.1),
     ("Room-medium-random", "random matrix", 63.9, 6.5),
     ("Room-medium-random", "learned matrix", 62.8, 5.0),
+    // Table 7 (appendix G): Room-medium with senders 1-4 masked in half the episodes, 5-8 in
+    // the other half; the paper's scratch cell is its unmasked Room-medium scratch, which
+    // never reads the dataset's messages.
+    ("Room-medium-masked", "MHCI", 82.0, 11.4),
+    ("Room-medium-masked", "scratch", 74.2, 3.5),
 ];
 
 fn paper(dataset: &str, method: &str) -> Option<(f64, f64)> {
