@@ -263,7 +263,8 @@ impl Row {
     }
 }
 
-/// The rows of `<dir>/runs.csv`; a torn last line (an interrupted write) is left out.
+/// The rows of `<dir>/runs.csv`, one per (n, p, method, run); a torn last line (an interrupted
+/// write) is left out.
 pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
     let path = dir.join("runs.csv");
     let text = match std::fs::read_to_string(&path) {
@@ -277,7 +278,12 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
         None => return Ok(Vec::new()),
         Some(h) => bail!("{}: unexpected header `{h}`", path.display()),
     }
-    Ok(lines.filter_map(Row::parse).collect())
+    // A run redone after a crash between its methods' lines appears twice: the last one wins.
+    let mut rows: BTreeMap<(u32, u32, String, u32), Row> = BTreeMap::new();
+    for row in lines.filter_map(Row::parse) {
+        rows.insert((row.n, row.p, row.method.clone(), row.run), row);
+    }
+    Ok(rows.into_values().collect())
 }
 
 /// Trains every method on run `run` of cell (n, p).
@@ -527,7 +533,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn rows_round_trip_and_a_torn_line_is_left_out() {
+    fn rows_round_trip_a_torn_line_is_left_out_and_a_redone_run_counts_once() {
         let row = Row {
             n: 4,
             p: 8,
@@ -538,7 +544,9 @@ mod tests {
         assert_eq!(Row::parse(&row.csv()), Some(row.clone()));
         let dir = std::env::temp_dir().join(format!("offcomm-grid-rows-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join("runs.csv"), format!("{HEADER}\n{}\n4,8,fit,4,0.7", row.csv())).unwrap();
+        let older = Row { result: GameResult { accuracy: 0.5, ..row.result.clone() }, ..row.clone() };
+        let text = format!("{HEADER}\n{}\n{}\n4,8,fit,4,0.7", older.csv(), row.csv());
+        std::fs::write(dir.join("runs.csv"), text).unwrap();
         assert_eq!(read_rows(&dir).unwrap(), vec![row]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
