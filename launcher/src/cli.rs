@@ -74,14 +74,16 @@ pub enum Command {
         runs: Vec<PathBuf>,
     },
     /// Many training runs from one sweep file (datasets x methods x seeds), scheduled over the
-    /// cores and resumable; see config/table1-room.toml.
+    /// cores and resumable, e.g. config/sweeps/table1-room.toml; or a grid file of the
+    /// imaginary game (n x p x runs, `[grid]`), e.g. config/sweeps/figure1-game.toml.
     Sweep {
         /// The sweep file (TOML).
         file: PathBuf,
         /// Output folder [default: runs/<sweep file name>].
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Override a config key in every command of the sweep (collection and training).
+        /// Override a config key in every command of the sweep (collection and training); for
+        /// a grid, a key of its `[grid]` table: --set grid.runs=5.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
         /// Only these seeds of the sweep's, e.g. --seeds 1 or --seeds 1,2.
