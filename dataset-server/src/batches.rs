@@ -16,9 +16,9 @@
 //!
 //! The dataset is fixed while a learner trains, so the service reads it through a read-only
 //! [`Dataset`] (memory-mapped, opened on the first request) and never touches the server's
-//! `Store`. It serves only the first `durable` episodes, those the server has acknowledged (the
-//! dataset's order is the store's append order), and when the store has grown it reopens the
-//! dataset, at most once every [`REOPEN_EVERY`] (a reopen scans every record).
+//! `Store`. It serves only the first `durable` episodes, those the server has acknowledged, in
+//! an order that does not depend on the order they arrived in (see [`Sampler::new`]), and when
+//! the store has grown it reopens the dataset, at most once every [`REOPEN_EVERY`] (a reopen scans every record).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -96,7 +96,7 @@ pub struct Sampler {
     limit: usize,
     max_batch_size: u32,
     names: Vec<String>,
-    /// Per source (in the dataset's order), its episodes below `limit`.
+    /// Per source (sorted by name), its episodes below `limit`, sorted by episode index.
     pools: Vec<Vec<u32>>,
 }
 
@@ -104,12 +104,19 @@ impl Sampler {
     /// Serves the first `limit` episodes of `ds` (all of them for `None`).
     pub fn new(ds: Dataset, limit: Option<usize>, max_batch_size: u32) -> Sampler {
         let limit = limit.map_or(ds.len(), |l| l.min(ds.len()));
-        let names: Vec<String> = ds.sources().map(|s| s.name.to_string()).collect();
+        // Canonical orders, so that batches do not depend on the order in which the actors'
+        // episodes happened to arrive: sources by name, a source's episodes by their episode
+        // index `seq` (the same whatever the actor count) and actor, ties (a mixture of stores)
+        // by position.
+        let mut names: Vec<String> = ds.sources().map(|s| s.name.to_string()).collect();
+        names.sort();
         let pools = names
             .iter()
             .map(|n| {
                 let all = ds.episodes_of(n);
-                all[..all.partition_point(|&i| (i as usize) < limit)].to_vec()
+                let mut pool = all[..all.partition_point(|&i| (i as usize) < limit)].to_vec();
+                pool.sort_by_key(|&i| (ds.meta(i as usize).map(|m| (m.seq, m.actor_id)), i));
+                pool
             })
             .collect();
         Sampler { ds, limit, max_batch_size, names, pools }
@@ -183,7 +190,7 @@ impl Sampler {
         self.names.iter().position(|n| n == name).unwrap_or(0) as u16
     }
 
-    /// Per source (dataset order), its weight; checks the request's weights.
+    /// Per source (by name), its weight; checks the request's weights.
     fn weights(&self, w: &SourceWeights) -> Result<Vec<f64>, SampleError> {
         let mut out = vec![0.0; self.names.len()];
         match w {

@@ -109,6 +109,29 @@ fn the_same_seed_and_index_give_the_same_batch() {
 }
 
 #[test]
+fn batches_do_not_depend_on_the_order_episodes_arrived_in() {
+    let eps = episodes(&SOURCES, &[30, 20, 10]);
+    let (_a, in_order) = store_with(&eps);
+    let mut shuffled = eps.clone();
+    shuffled.reverse();
+    shuffled.swap(3, 40);
+    let (_b, reversed) = store_with(&shuffled);
+    let (a, b) = (
+        Sampler::new(Dataset::open(&in_order).unwrap(), None, 256),
+        Sampler::new(Dataset::open(&reversed).unwrap(), None, 256),
+    );
+    for w in [SourceWeights::Proportional, fixed(&[("expert1", 1.0), ("medium", 3.0)])] {
+        for index in 0..5 {
+            let (x, y) = (
+                a.batch(&request(16, w.clone(), 9, index)).unwrap(),
+                b.batch(&request(16, w.clone(), 9, index)).unwrap(),
+            );
+            assert_eq!(x.encode(), y.encode(), "batch {index}");
+        }
+    }
+}
+
+#[test]
 fn batches_are_padded_with_correct_masks() {
     let (_tmp, s) = sampler();
     let batch = s.batch(&request(24, SourceWeights::Proportional, 3, 0)).unwrap();
