@@ -137,20 +137,24 @@ pub fn run_actor(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<ActorSummar
 }
 
 fn handle_ack(bytes: &[u8], id: u32, window: &mut BTreeMap<u64, InFlight>, s: &mut ActorSummary) {
-    let acks =
-        match Acks::decode(bytes)
-            .and_then(|a| if a.actor_id == id { a.entries().map(Some) } else { Ok(None) })
-        {
-            Ok(Some(acks)) => acks,
-            Ok(None) => {
-                eprintln!("actor {id}: ignoring acks addressed to another actor");
-                return;
-            }
-            Err(e) => {
-                eprintln!("actor {id}: ignoring a bad ack frame: {e}");
-                return;
-            }
-        };
+    let frame = match Acks::decode(bytes) {
+        Ok(f) if f.actor_id == id => f,
+        Ok(f) => {
+            eprintln!("actor {id}: ignoring acks addressed to actor {}", f.actor_id);
+            return;
+        }
+        Err(e) => {
+            eprintln!("actor {id}: ignoring a bad ack frame: {e}");
+            return;
+        }
+    };
+    let acks = match frame.entries() {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("actor {id}: ignoring a bad ack frame: {e}");
+            return;
+        }
+    };
     for ack in acks {
         if window.remove(&ack.seq).is_none() && ack.status != AckStatus::Full {
             continue; // a second ack for a resent episode

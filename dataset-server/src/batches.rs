@@ -18,7 +18,8 @@
 //! [`Dataset`] (memory-mapped, opened on the first request) and never touches the server's
 //! `Store`. It serves only the first `durable` episodes, those the server has acknowledged, in
 //! an order that does not depend on the order they arrived in (see [`Sampler::new`]), and when
-//! the store has grown it reopens the dataset, at most once every [`REOPEN_EVERY`] (a reopen scans every record).
+//! the store has grown it reopens the dataset, at most once every [`REOPEN_EVERY`] (a reopen
+//! scans every record).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

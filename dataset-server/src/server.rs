@@ -1,6 +1,7 @@
 //! The dataset server process: receives episodes, validates them, stores them durably and
 //! acknowledges each one only once it is on disk (group commit: one sync for every episode that
-//! arrived together, and one [`Acks`] frame per actor for them), answers status requests, and stops on a `Stop` or SIGTERM.
+//! arrived together, and one [`Acks`] frame per actor for them), answers status requests, and
+//! stops on a `Stop` or SIGTERM.
 //!
 //! One thread owns the store and the episode and ack endpoints; a second answers status
 //! requests from a snapshot that the first refreshes after every commit; a third answers batch

@@ -163,21 +163,10 @@ pub fn load(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<(Grid, P
     let mut table: toml::Table =
         text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}: {}", path.display(), e.message()))?;
     for kv in sets {
-        let (key, value) =
-            kv.split_once('=').with_context(|| format!("--set {kv}: expected grid.KEY=VALUE"))?;
-        let key = key
-            .trim()
-            .strip_prefix("grid.")
-            .with_context(|| format!("--set {kv}: a grid takes grid.KEY=VALUE"))?;
-        let value: toml::Value = format!("v = {value}")
-            .parse::<toml::Table>()
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
-        let Some(toml::Value::Table(grid)) = table.get_mut("grid") else {
-            bail!("{}: no [grid] table", path.display())
-        };
-        grid.insert(key.to_string(), value);
+        if !kv.trim_start().starts_with("grid.") {
+            bail!("--set {kv}: a grid takes grid.KEY=VALUE");
+        }
+        offcomm_settings::apply_override(&mut table, kv)?;
     }
     let file: File = toml::Value::Table(table)
         .try_into()
@@ -193,26 +182,14 @@ pub fn load(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<(Grid, P
     if g.cells().is_empty() {
         bail!("{}: no valid cell (each needs 2q <= p <= n q, q = {})", path.display(), g.q);
     }
-    let out = match out.map(Path::to_path_buf).or(g.out.clone()) {
-        Some(o) => o,
-        None => PathBuf::from("runs").join(path.file_stem().unwrap_or_default()),
-    };
-    let out = if out.is_absolute() { out } else { std::env::current_dir()?.join(out) };
+    let out = crate::sweep::out_dir(path, out, g.out.as_deref())?;
     Ok((g, out))
 }
 
-/// SplitMix64 of the inputs: the seed of one run's game, data and networks.
+/// SplitMix64 of the inputs, chained (each step is [`offcomm_actors::episode_seed`] of the
+/// running value xor the next input): the seed of one run's game, data and networks.
 fn mix(parts: &[u64]) -> u64 {
-    let mut h = 0x9E37_79B9_7F4A_7C15u64;
-    for &p in parts {
-        h ^= p;
-        h = h.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = h;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        h = z ^ (z >> 31);
-    }
-    h
+    parts.iter().fold(0x9E37_79B9_7F4A_7C15, |h, &p| offcomm_actors::episode_seed(h ^ p, 0))
 }
 
 /// `count` episodes of the game's dataset source on seeds `first..first + count`.
@@ -316,8 +293,18 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // The resolved grid beside its outputs.
     std::fs::write(out.join("grid.toml"), format!("# {}\n{}", path.display(), resolved(&g)))?;
+    let rows = read_rows(&out)?;
+    // Per cell and method, the accuracies so far (for the line at a cell's end).
+    let mut accuracies: BTreeMap<(u32, u32), BTreeMap<String, Vec<f64>>> = BTreeMap::new();
+    for r in &rows {
+        accuracies
+            .entry((r.n, r.p))
+            .or_default()
+            .entry(r.method.clone())
+            .or_default()
+            .push(r.result.accuracy);
+    }
     let done: BTreeSet<(u32, u32, u32)> = {
-        let rows = read_rows(&out)?;
         let mut per: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
         for r in &rows {
             *per.entry((r.n, r.p, r.run)).or_default() += 1;
@@ -378,6 +365,8 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
                 Ok(rows) => {
                     for row in &rows {
                         let _ = writeln!(csv, "{}", row.csv());
+                        let cell = accuracies.entry((row.n, row.p)).or_default();
+                        cell.entry(row.method.clone()).or_default().push(row.result.accuracy);
                     }
                     let _ = csv.flush();
                     finished += 1;
@@ -396,7 +385,7 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
                     if *c == g.runs {
                         eprintln!(
                             "grid: cell n = {n}, p = {p} done: {} ({:.0} s in all)",
-                            cell_summary(&out, n, p).unwrap_or_default(),
+                            cell_summary(&accuracies[&(n, p)]),
                             started.elapsed().as_secs_f64()
                         );
                     }
@@ -426,13 +415,8 @@ fn resolved(g: &Grid) -> String {
     )
 }
 
-/// "fit 0.912 +- 0.050, scratch 0.801 +- 0.070 (100 runs)" for one cell.
-fn cell_summary(out: &Path, n: u32, p: u32) -> Result<String> {
-    let rows = read_rows(out)?;
-    let mut by: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
-    for r in rows.iter().filter(|r| r.n == n && r.p == p) {
-        by.entry(&r.method).or_default().push(r.result.accuracy);
-    }
+/// "fit 0.912 +- 0.050, scratch 0.801 +- 0.070 (100 runs)" for one cell's accuracies by method.
+fn cell_summary(by: &BTreeMap<String, Vec<f64>>) -> String {
     let runs = by.values().map(Vec::len).max().unwrap_or(0);
     let parts: Vec<String> = by
         .iter()
@@ -441,7 +425,7 @@ fn cell_summary(out: &Path, n: u32, p: u32) -> Result<String> {
             format!("{m} {mean:.3} +- {std:.3}")
         })
         .collect();
-    Ok(format!("{} ({runs} runs)", parts.join(", ")))
+    format!("{} ({runs} runs)", parts.join(", "))
 }
 
 /// The report of a grid folder: per method a table and heat map of the mean test accuracy per

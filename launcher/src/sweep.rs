@@ -137,12 +137,18 @@ pub fn load(path: &Path, out: Option<&Path>) -> Result<(Sweep, PathBuf)> {
             }
         }
     }
-    let out = match out.map(Path::to_path_buf).or(s.out.clone()) {
-        Some(o) => o,
+    let out = out_dir(path, out, s.out.as_deref())?;
+    Ok((s, out))
+}
+
+/// The output folder of a sweep or grid file: `--out`, else the file's `out`, else
+/// `runs/<file name>`; relative to the working directory.
+pub(crate) fn out_dir(path: &Path, cli: Option<&Path>, file: Option<&Path>) -> Result<PathBuf> {
+    let out = match cli.or(file) {
+        Some(o) => o.to_path_buf(),
         None => PathBuf::from("runs").join(path.file_stem().unwrap_or_default()),
     };
-    let out = if out.is_absolute() { out } else { std::env::current_dir()?.join(out) };
-    Ok((s, out))
+    Ok(if out.is_absolute() { out } else { std::env::current_dir()?.join(out) })
 }
 
 struct Job {

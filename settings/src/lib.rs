@@ -334,8 +334,9 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
-/// Sets a dotted key in the raw table; the value is parsed as TOML, or taken as a string.
-fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+/// Sets a dotted key in the raw table; the value is parsed as TOML, or taken as a string (the
+/// rule of every `--set KEY=VALUE`).
+pub fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
     let err = |why: &str| ConfigError::Override { arg: arg.into(), why: why.into() };
     let (key, raw) = arg.split_once('=').ok_or_else(|| err("no `=`"))?;
     let key = key.trim();
