@@ -89,6 +89,10 @@ pub enum Command {
         /// Only these seeds of the sweep's, e.g. --seeds 1 or --seeds 1,2.
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<u64>>,
+        /// Only these datasets of the sweep's, by name, e.g. --datasets MMM-medium-random; a
+        /// `prepare` entry then runs only if one of them collects with its policy.
+        #[arg(long, value_delimiter = ',')]
+        datasets: Option<Vec<String>>,
     },
 }
 

@@ -27,6 +27,10 @@
 //! (dataset, method, seed) trains into `<out>/<dataset>/<method>/seed<seed>/` with its label in
 //! `run.json`; a finished run leaves `done` and is never redone; an interrupted one resumes
 //! from its checkpoint the next time. `offcomm report <out>` makes the tables.
+//!
+//! `--seeds` and `--datasets` run part of a sweep into the same folder (the rest can follow
+//! later, nothing is redone); with `--datasets`, a prepare entry runs only if one of the kept
+//! datasets collects with the policy it trains (`collect.policy` is its `learner/policy.bin`).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -151,6 +155,35 @@ pub(crate) fn out_dir(path: &Path, cli: Option<&Path>, file: Option<&Path>) -> R
     Ok(if out.is_absolute() { out } else { std::env::current_dir()?.join(out) })
 }
 
+/// A prepare entry's run name and the policy file it leaves (`runs/<config stem>/learner/
+/// policy.bin`, where `offcomm run` of it trains); the file's presence means it is done.
+fn prepared(p: &Prepare) -> (String, PathBuf) {
+    let stem = p.config.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+    let done = PathBuf::from("runs").join(&stem).join("learner").join("policy.bin");
+    (stem, done)
+}
+
+/// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
+/// whose policy one of them collects with (`collect.policy`, after the sweep's overrides).
+fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String]) -> Result<()> {
+    let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
+    if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
+        bail!("no dataset `{bad}` in the sweep; it has {}", known.join(", "));
+    }
+    s.datasets.retain(|d| only.contains(&d.name));
+    let mut policies = Vec::new();
+    for d in &s.datasets {
+        let sets: Vec<String> = extra.iter().chain(&d.set).cloned().collect(); // as collection gets them
+        let cfg = offcomm_settings::Config::load(&d.config, &sets, None)
+            .with_context(|| format!("reading the dataset config {}", d.config.display()))?;
+        policies.extend(cfg.collect.policy);
+    }
+    // Loading resolves the policy path against the working directory; so does this.
+    let here = std::env::current_dir()?;
+    s.prepare.retain(|p| policies.contains(&here.join(prepared(p).1)));
+    Ok(())
+}
+
 struct Job {
     label: RunLabel,
     dir: PathBuf,
@@ -164,7 +197,13 @@ struct Running {
 }
 
 /// Runs the sweep; returns the exit code (0 done, 130 interrupted).
-pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u64]>) -> Result<i32> {
+pub fn run(
+    path: &Path,
+    out: Option<&Path>,
+    extra: &[String],
+    seeds: Option<&[u64]>,
+    datasets: Option<&[String]>,
+) -> Result<i32> {
     let stop = signals::install();
     let (mut s, out) = load(path, out)?;
     if let Some(only) = seeds {
@@ -173,14 +212,16 @@ pub fn run(path: &Path, out: Option<&Path>, extra: &[String], seeds: Option<&[u6
             bail!("none of the seeds {only:?} is in the sweep");
         }
     }
+    if let Some(only) = datasets {
+        only_datasets(&mut s, only, extra)?;
+    }
     s.set.extend(extra.iter().cloned());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::copy(path, out.join("sweep.toml")).context("copying the sweep file beside its outputs")?;
     let exe = std::env::current_exe().context("locating the offcomm executable")?;
 
     for p in &s.prepare {
-        let stem = p.config.file_stem().unwrap_or_default().to_string_lossy().into_owned();
-        let done = PathBuf::from("runs").join(&stem).join("learner").join("policy.bin");
+        let (stem, done) = prepared(p);
         if done.exists() {
             eprintln!("sweep: prepared already: {} ({})", p.config.display(), done.display());
             continue;
@@ -384,4 +425,28 @@ fn step(exe: &Path, args: &[String], log: &Path) -> Result<()> {
 pub fn last_eval(run: &Path) -> Option<(u64, f64)> {
     let (_, rows) = offcomm_learner::curve::read_csv(&run.join("learner").join("eval.csv")).ok()?;
     rows.last().map(|r| (r[0] as u64, r[2]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_dataset_subset_keeps_the_prepare_entries_it_collects_with() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/table1-smac.toml");
+        let (mut s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
+        assert_eq!((s.datasets.len(), s.prepare.len()), (6, 6));
+        let only = ["MMM-medium-random".to_string(), "5z_vs_1ul-medium-random".to_string()];
+        only_datasets(&mut s, &only, &[]).unwrap();
+        let names: Vec<_> = s.datasets.iter().map(|d| d.name.as_str()).collect();
+        assert_eq!(names, ["5z_vs_1ul-medium-random", "MMM-medium-random"]);
+        let prepared: Vec<_> = s.prepare.iter().map(|p| prepared(p).0).collect();
+        assert_eq!(prepared, ["5z_vs_1ul-medium-train", "MMM-medium-train"]);
+        // An override that moves a dataset's policy drops its prepare entry.
+        let (mut s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
+        only_datasets(&mut s, &only[..1], &["collect.policy=\"elsewhere.bin\"".into()]).unwrap();
+        assert!(s.prepare.is_empty());
+        let err = only_datasets(&mut s, &["Room-nope".into()], &[]).unwrap_err().to_string();
+        assert!(err.contains("no dataset `Room-nope`"), "{err}");
+    }
 }
