@@ -37,18 +37,18 @@ use anyhow::{bail, Context, Result};
 use offcomm_envs::{Game, GameConfig, GameDataset};
 use offcomm_learner::game::{train_game, GameData, GameMethod, GameResult, GameTraining};
 use offcomm_plots::HeatMap;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::signals;
 
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct File {
     grid: Grid,
 }
 
 /// The `[grid]` table.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Grid {
     pub agents: Vec<u32>,
@@ -292,7 +292,8 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     let methods = g.methods()?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // The resolved grid beside its outputs.
-    std::fs::write(out.join("grid.toml"), format!("# {}\n{}", path.display(), resolved(&g)))?;
+    let resolved = toml::to_string(&File { grid: g.clone() }).context("writing the resolved grid")?;
+    std::fs::write(out.join("grid.toml"), format!("# {}\n{resolved}", path.display()))?;
     let rows = read_rows(&out)?;
     // Per cell and method, the accuracies so far (for the line at a cell's end).
     let mut accuracies: BTreeMap<(u32, u32), BTreeMap<String, Vec<f64>>> = BTreeMap::new();
@@ -406,13 +407,6 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     }
     eprintln!("grid: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());
     Ok(0)
-}
-
-fn resolved(g: &Grid) -> String {
-    format!(
-        "[grid]\nagents = {:?}\np = {:?}\nq = {}\nsize = {}\neval_size = {}\nruns = {}\nmethods = {:?}\nhidden = {}\nlr = {}\npatience = {}\neval_every = {}\nmax_steps = {}\nseed = {}\n",
-        g.agents, g.p, g.q, g.size, g.eval_size, g.runs, g.methods, g.hidden, g.lr, g.patience, g.eval_every, g.max_steps, g.seed
-    )
 }
 
 /// "fit 0.912 +- 0.050, scratch 0.801 +- 0.070 (100 runs)" for one cell's accuracies by method.
@@ -539,5 +533,15 @@ mod tests {
     fn invalid_cells_are_left_out() {
         let g: Grid = toml::from_str::<File>("[grid]\nagents = [2, 4]\np = [4, 8]\n").unwrap().grid;
         assert_eq!(g.cells(), vec![(2, 4), (4, 4), (4, 8)]);
+    }
+
+    #[test]
+    fn the_resolved_grid_loads_back_as_the_same_grid() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/figure1-game.toml");
+        let (g, _) = load(&file, Some(Path::new("/tmp/unused")), &["grid.runs=7".into()]).unwrap();
+        let text = toml::to_string(&File { grid: g.clone() }).unwrap();
+        let back: Grid = toml::from_str::<File>(&text).unwrap().grid;
+        assert_eq!(format!("{back:?}"), format!("{g:?}"));
+        assert_eq!(back.runs, 7);
     }
 }
