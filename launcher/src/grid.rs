@@ -292,8 +292,7 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     let methods = g.methods()?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // The resolved grid beside its outputs.
-    let resolved = toml::to_string(&File { grid: g.clone() }).context("writing the resolved grid")?;
-    std::fs::write(out.join("grid.toml"), format!("# {}\n{resolved}", path.display()))?;
+    std::fs::write(out.join("grid.toml"), format!("# {}\n{}", path.display(), resolved(&g)?))?;
     let rows = read_rows(&out)?;
     // Per cell and method, the accuracies so far (for the line at a cell's end).
     let mut accuracies: BTreeMap<(u32, u32), BTreeMap<String, Vec<f64>>> = BTreeMap::new();
@@ -407,6 +406,11 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     }
     eprintln!("grid: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());
     Ok(0)
+}
+
+/// The grid as a `[grid]` file, every key with its value (the defaults filled in).
+fn resolved(g: &Grid) -> Result<String> {
+    toml::to_string(&File { grid: g.clone() }).context("writing the resolved grid")
 }
 
 /// "fit 0.912 +- 0.050, scratch 0.801 +- 0.070 (100 runs)" for one cell's accuracies by method.
@@ -539,7 +543,7 @@ mod tests {
     fn the_resolved_grid_loads_back_as_the_same_grid() {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/figure1-game.toml");
         let (g, _) = load(&file, Some(Path::new("/tmp/unused")), &["grid.runs=7".into()]).unwrap();
-        let text = toml::to_string(&File { grid: g.clone() }).unwrap();
+        let text = resolved(&g).unwrap();
         let back: Grid = toml::from_str::<File>(&text).unwrap().grid;
         assert_eq!(format!("{back:?}"), format!("{g:?}"));
         assert_eq!(back.runs, 7);

@@ -164,7 +164,8 @@ fn prepared(p: &Prepare) -> (String, PathBuf) {
 }
 
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
-/// whose policy one of them collects with (`collect.policy`, after the sweep's overrides).
+/// whose policy one of them collects with (`collect.policy`, after the overrides its
+/// collection gets: `--set` and the dataset's own `set`).
 fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String]) -> Result<()> {
     let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
     if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
