@@ -3,6 +3,7 @@
 //! fatal error, saying which process failed and why.
 
 use std::io::IsTerminal;
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -56,52 +57,16 @@ pub fn collect(cfg: &Config) -> Result<i32> {
         (0..n as u32).map(|i| spawn(Role::Actor(i), &config_path, 0)).collect::<Result<Vec<_>>>()?;
 
     let progress = Progress::new(cfg.collect.episodes);
-    let max_restarts = cfg.actors.max_restarts;
+    let say = |line: &str| progress.say(line);
+    let watch = Watch { transport: &transport, config: &config_path, stop, say: &say };
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Outcome::Interrupted;
         }
-        if let Some(st) = server.poll()? {
-            let max_restarts = cfg.dataset.max_restarts;
-            if server.restarts >= max_restarts {
-                break Outcome::Failed(format!(
-                    "the dataset server died {} times; last: {}",
-                    server.restarts + 1,
-                    describe(st)
-                ));
-            }
-            progress.say(&format!(
-                "dataset server died ({}); restarting it ({}/{max_restarts})",
-                describe(st),
-                server.restarts + 1
-            ));
-            if let Err(e) = restart_server(&transport, &config_path, &mut server, &mut status, stop)? {
-                break Outcome::Failed(e);
-            }
-            continue;
+        if let Some(why) = watch.server(&mut server, &mut status, cfg.dataset.max_restarts)? {
+            break Outcome::Failed(why);
         }
-        let mut failed = None;
-        for a in actors.iter_mut() {
-            match a.poll()? {
-                Some(st) if !st.success() => {
-                    if a.restarts >= max_restarts {
-                        failed =
-                            Some(format!("{} died {} times; last: {}", a.role, a.restarts + 1, describe(st)));
-                        break;
-                    }
-                    progress.say(&format!(
-                        "{} died ({}); restarting it ({}/{max_restarts})",
-                        a.role,
-                        describe(st),
-                        a.restarts + 1
-                    ));
-                    transport.cleanup_dead()?;
-                    *a = spawn(a.role.clone(), &config_path, a.restarts + 1)?;
-                }
-                _ => {}
-            }
-        }
-        if let Some(why) = failed {
+        if let Some(why) = watch.children(&mut actors, cfg.actors.max_restarts)? {
             break Outcome::Failed(why);
         }
         if let Ok(s) = query(status.as_mut()) {
@@ -157,25 +122,68 @@ pub fn collect(cfg: &Config) -> Result<i32> {
     }
 }
 
-/// Starts the dataset server again after it died, and waits until it is ready. The inner
-/// error ends the run; a server that died again before it was ready is not one (the watch
-/// loop reaps it and counts one more restart).
-fn restart_server(
-    transport: &Transport,
-    config: &std::path::Path,
-    server: &mut Proc,
-    status: &mut Box<dyn Client>,
-    stop: &AtomicBool,
-) -> Result<Result<(), String>> {
-    transport.cleanup_dead()?;
-    *server = spawn(Role::Server, config, server.restarts + 1)?;
-    *status = transport.client(topics::STATUS, 1 << 20)?;
-    if let Err(e) = wait_ready(server, status.as_mut(), stop) {
-        if server.poll()?.is_none() && !stop.load(Ordering::SeqCst) {
-            return Ok(Err(format!("{e:#}")));
+/// What the watch loops of `collect` and `train` share: reaping the children and restarting
+/// those that died, each role a bounded number of times.
+struct Watch<'a> {
+    transport: &'a Transport,
+    config: &'a Path,
+    stop: &'a AtomicBool,
+    say: &'a dyn Fn(&str),
+}
+
+impl Watch<'_> {
+    /// Reaps the dataset server; one that died is started again (up to `max` times) and waited
+    /// for. Returns why the run must end, if it must. A server that dies again before it is
+    /// ready is reaped by the next call, which counts one more restart.
+    fn server(&self, server: &mut Proc, status: &mut Box<dyn Client>, max: u32) -> Result<Option<String>> {
+        let Some(st) = server.poll()? else { return Ok(None) };
+        if server.restarts >= max {
+            return Ok(Some(format!(
+                "the dataset server died {} times; last: {}",
+                server.restarts + 1,
+                describe(st)
+            )));
         }
+        (self.say)(&format!(
+            "dataset server died ({}); restarting it ({}/{max})",
+            describe(st),
+            server.restarts + 1
+        ));
+        self.transport.cleanup_dead()?;
+        *server = spawn(Role::Server, self.config, server.restarts + 1)?;
+        *status = self.transport.client(topics::STATUS, 1 << 20)?;
+        if let Err(e) = wait_ready(server, status.as_mut(), self.stop) {
+            if server.poll()?.is_none() && !self.stop.load(Ordering::SeqCst) {
+                return Ok(Some(format!("{e:#}")));
+            }
+        }
+        Ok(None)
     }
-    Ok(Ok(()))
+
+    /// Reaps the other children and starts each one that failed again (up to `max` times; a
+    /// learner resumes from its checkpoint). A child that exited cleanly is left as it is.
+    /// Returns why the run must end, if it must.
+    fn children(&self, procs: &mut [Proc], max: u32) -> Result<Option<String>> {
+        for p in procs.iter_mut() {
+            let Some(st) = p.poll()? else { continue };
+            if st.success() {
+                continue;
+            }
+            if p.restarts >= max {
+                return Ok(Some(format!("{} died {} times; last: {}", p.role, p.restarts + 1, describe(st))));
+            }
+            let resume = if p.role == Role::Learner { "; it resumes from its checkpoint" } else { "" };
+            (self.say)(&format!(
+                "{} died ({}); restarting it ({}/{max}){resume}",
+                p.role,
+                describe(st),
+                p.restarts + 1
+            ));
+            self.transport.cleanup_dead()?;
+            *p = spawn(p.role.clone(), self.config, p.restarts + 1)?;
+        }
+        Ok(None)
+    }
 }
 
 /// Waits until the server answers a status request (its readiness signal).
@@ -275,55 +283,20 @@ pub fn train(cfg: &Config) -> Result<i32> {
         .map(|i| spawn(Role::Evaluator(i), &config_path, 0))
         .collect::<Result<_>>()?;
     procs.push(spawn(Role::Learner, &config_path, 0)?);
-    let max_restarts = cfg.actors.max_restarts;
+    let say = |line: &str| eprintln!("offcomm: {line}");
+    let watch = Watch { transport: &transport, config: &config_path, stop, say: &say };
     let outcome = loop {
         if stop.load(Ordering::SeqCst) {
             break Outcome::Interrupted;
         }
-        if let Some(st) = server.poll()? {
-            if server.restarts >= cfg.dataset.max_restarts {
-                break Outcome::Failed(format!(
-                    "the dataset server died {} times; last: {}",
-                    server.restarts + 1,
-                    describe(st)
-                ));
-            }
-            eprintln!("offcomm: dataset server died ({}); restarting it", describe(st));
-            if let Err(e) = restart_server(&transport, &config_path, &mut server, &mut status, stop)? {
-                break Outcome::Failed(e);
-            }
-            continue;
+        if let Some(why) = watch.server(&mut server, &mut status, cfg.dataset.max_restarts)? {
+            break Outcome::Failed(why);
         }
-        let mut end = None;
-        for p in procs.iter_mut() {
-            match p.poll()? {
-                Some(st) if st.success() && p.role == Role::Learner => end = Some(Outcome::Done),
-                Some(st) if !st.success() => {
-                    if p.restarts >= max_restarts {
-                        end = Some(Outcome::Failed(format!(
-                            "{} died {} times; last: {}",
-                            p.role,
-                            p.restarts + 1,
-                            describe(st)
-                        )));
-                        break;
-                    }
-                    let resume =
-                        if p.role == Role::Learner { "; it resumes from its checkpoint" } else { "" };
-                    eprintln!(
-                        "offcomm: {} died ({}); restarting it ({}/{max_restarts}){resume}",
-                        p.role,
-                        describe(st),
-                        p.restarts + 1
-                    );
-                    transport.cleanup_dead()?;
-                    *p = spawn(p.role.clone(), &config_path, p.restarts + 1)?;
-                }
-                _ => {}
-            }
+        if let Some(why) = watch.children(&mut procs, cfg.actors.max_restarts)? {
+            break Outcome::Failed(why);
         }
-        if let Some(o) = end {
-            break o;
+        if procs.iter().any(|p| p.role == Role::Learner && p.exited.is_some_and(|st| st.success())) {
+            break Outcome::Done;
         }
         std::thread::sleep(TICK);
     };
