@@ -24,6 +24,7 @@
 //! `r / n`.
 
 use offcomm_wire::Episode;
+use tch::nn::OptimizerConfig;
 use tch::{nn, Device, Kind, Tensor};
 
 use crate::layers::Vb;
@@ -168,6 +169,8 @@ impl Stack {
 /// The communication and policy modules of one game.
 pub struct GameNets {
     _vs: nn::VarStore,
+    /// Over every variable of the store; its learning rate is set at each step.
+    opt: nn::Optimizer,
     comm: Stack,
     policy: Stack,
     n: i64,
@@ -180,7 +183,8 @@ impl GameNets {
         let vb = Vb::new(vs.root(), seed);
         let comm_net = Stack::new(&(&vb / "comm"), agents, &[q, hidden, hidden, agents * comm]);
         let policy = Stack::new(&(&vb / "policy"), agents, &[q + agents * comm, hidden, hidden, 1]);
-        GameNets { _vs: vs, comm: comm_net, policy, n: agents, c: comm }
+        let opt = nn::Sgd::default().build(&vs, 0.0).expect("an SGD optimizer over a CPU var store");
+        GameNets { _vs: vs, opt, comm: comm_net, policy, n: agents, c: comm }
     }
 
     /// Sender-major messages `[n, N, n c]`.
@@ -194,10 +198,6 @@ impl GameNets {
         // [sender, N, receiver, c] -> [receiver, N, sender, c] -> [receiver, N, n c]
         let inbox = sent.view([n, count, n, c]).permute([2, 1, 0, 3]).reshape([n, count, n * c]);
         self.policy.forward(&Tensor::cat(&[obs, &inbox], 2))
-    }
-
-    fn params(&self) -> Vec<&Tensor> {
-        self.comm.layers.iter().chain(&self.policy.layers).flat_map(|(w, b)| [w, b]).collect()
     }
 
     /// Share of agents' greedy actions equal to the stored ones, on learned messages.
@@ -234,25 +234,11 @@ impl GameNets {
         }
     }
 
-    /// One SGD step on `loss`.
-    fn sgd(&self, loss: &Tensor, lr: f64) {
-        let params = self.params();
-        for p in &params {
-            let mut g = p.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
-        }
-        loss.backward();
-        tch::no_grad(|| {
-            for p in params {
-                let g = p.grad();
-                if g.defined() {
-                    let mut p = p.shallow_clone();
-                    let _ = p.g_add_(&(g * -lr));
-                }
-            }
-        });
+    /// One step of plain SGD (no momentum) on `loss`: gradients zeroed, `loss` backpropagated,
+    /// every parameter moved by `-lr` times its gradient.
+    fn sgd(&mut self, loss: &Tensor, lr: f64) {
+        self.opt.set_lr(lr);
+        self.opt.backward_step(loss);
     }
 }
 
@@ -278,7 +264,7 @@ pub fn train_game(
     cfg: &GameTraining,
     seed: u64,
 ) -> GameResult {
-    let nets = GameNets::new(train.agents, train.q, train.comm, cfg.hidden, seed);
+    let mut nets = GameNets::new(train.agents, train.q, train.comm, cfg.hidden, seed);
     let mut best =
         GameResult { accuracy: nets.accuracy(test), best_eval: nets.accuracy(eval), best_step: 0, steps: 0 };
     let mut since = 0;
@@ -380,7 +366,7 @@ mod tests {
             assert!(r.best_step > 0 && r.steps >= r.best_step, "{r:?}");
         }
         // Fit's messages approach the dataset's; scratch has no reason to.
-        let nets = GameNets::new(2, 1, 1, 16, 7);
+        let mut nets = GameNets::new(2, 1, 1, 16, 7);
         for _ in 0..300 {
             nets.sgd(&nets.loss(&train, GameMethod::Fit), 0.5);
         }
