@@ -82,10 +82,16 @@ pub enum Command {
         /// Output folder [default: runs/<sweep file name>].
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Override a config key in every command of the sweep (collection and training); for
-        /// a grid, a key of its `[grid]` table: --set grid.runs=5.
+        /// Override a config key in every collection and training run of the sweep (not in
+        /// its `prepare` runs: see --prepare-set); for a grid, a key of its `[grid]` table:
+        /// --set grid.runs=5.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Override a config key in the sweep's `prepare` runs (the medium policies its
+        /// datasets collect with). A policy prepared before with other settings is an error,
+        /// never silently reused.
+        #[arg(long = "prepare-set", value_name = "KEY=VALUE")]
+        prepare_sets: Vec<String>,
         /// Only these seeds of the sweep's, e.g. --seeds 1 or --seeds 1,2.
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<u64>>,

@@ -11,6 +11,7 @@
 //! set = ["learner.steps=3000"]      # overrides for every training run
 //!
 //! [[sweep.prepare]]                 # `offcomm run` once before the datasets, unless done
+//!                                   # (`--prepare-set`, not `--set`, reaches it)
 //! config = "../room-medium-train.toml"
 //!
 //! [[sweep.datasets]]
@@ -31,6 +32,12 @@
 //! `--seeds` and `--datasets` run part of a sweep into the same folder (the rest can follow
 //! later, nothing is redone); with `--datasets`, a prepare entry runs only if one of the kept
 //! datasets collects with the policy it trains (`collect.policy` is its `learner/policy.bin`).
+//!
+//! A prepare run is shared by every sweep whose datasets collect with its policy (it trains in
+//! `runs/<config stem>/`), so it takes only `--prepare-set`: `--set learner.steps=6000` lengthens
+//! the sweep's training runs and leaves the medium policy alone. One prepared before is reused
+//! only if its resolved config is the one this sweep would write; otherwise the sweep stops and
+//! says which keys differ.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -185,6 +192,43 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String]) -> Result<()>
     Ok(())
 }
 
+/// Checks that the run folder of `want` (a prepare entry's config with this sweep's
+/// `--prepare-set`) was trained with exactly `want`: its resolved `config.toml` must load to the
+/// same config. The error lists the keys that differ and how to go on.
+fn same_as_prepared(want: &offcomm_settings::Config) -> Result<()> {
+    let written = want.out_dir().join("config.toml");
+    let had = offcomm_settings::Config::load(&written, &[], None).with_context(|| {
+        format!("reading {}, the config the prepared policy was trained with", written.display())
+    })?;
+    if had == *want {
+        return Ok(());
+    }
+    let (had, want) = (flat(&had.to_toml()), flat(&want.to_toml()));
+    let mut diff: Vec<String> =
+        had.iter().filter(|l| !want.contains(l)).map(|l| format!("  there: {l}")).collect();
+    diff.extend(want.iter().filter(|l| !had.contains(l)).map(|l| format!("  this sweep: {l}")));
+    bail!(
+        "{} was prepared with other settings than this sweep's:\n{}\nremove that folder to prepare it \
+         again with this sweep's, or pass the --prepare-set it was made with",
+        written.parent().unwrap_or(&written).display(),
+        diff.join("\n")
+    )
+}
+
+/// The lines of a TOML document as `table.key = value` (for listing differences).
+fn flat(toml: &str) -> Vec<String> {
+    let mut table = String::new();
+    let mut out = Vec::new();
+    for line in toml.lines().map(str::trim).filter(|l| !l.is_empty()) {
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            table = format!("{name}.");
+        } else {
+            out.push(format!("{table}{line}"));
+        }
+    }
+    out
+}
+
 struct Job {
     label: RunLabel,
     dir: PathBuf,
@@ -202,6 +246,7 @@ pub fn run(
     path: &Path,
     out: Option<&Path>,
     extra: &[String],
+    prepare_extra: &[String],
     seeds: Option<&[u64]>,
     datasets: Option<&[String]>,
 ) -> Result<i32> {
@@ -224,13 +269,16 @@ pub fn run(
     for p in &s.prepare {
         let (stem, done) = prepared(p);
         if done.exists() {
+            let want = offcomm_settings::Config::load(&p.config, prepare_extra, None)
+                .with_context(|| format!("reading the prepare config {}", p.config.display()))?;
+            same_as_prepared(&want)?;
             eprintln!("sweep: prepared already: {} ({})", p.config.display(), done.display());
             continue;
         }
         eprintln!("sweep: preparing {}", p.config.display());
         step(
             &exe,
-            &with_sets(vec!["run".into(), p.config.display().to_string()], extra),
+            &with_sets(vec!["run".into(), p.config.display().to_string()], prepare_extra),
             &out.join(format!("prepare-{stem}.log")),
         )?;
     }
@@ -431,6 +479,29 @@ pub fn last_eval(run: &Path) -> Option<(u64, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use offcomm_settings::Config;
+
+    #[test]
+    fn a_prepared_policy_is_reused_only_with_the_settings_it_was_made_with() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/room-medium-train.toml");
+        let load = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            Config::load(&file, &sets, Some(dir.path())).unwrap()
+        };
+        load(&[]).write_resolved().unwrap(); // as `offcomm run` of the prepare entry leaves it
+        same_as_prepared(&load(&[])).unwrap();
+        let e = format!("{:#}", same_as_prepared(&load(&["learner.steps=500"])).unwrap_err());
+        assert!(
+            e.contains("there: learner.steps = 1750") && e.contains("this sweep: learner.steps = 500"),
+            "{e}"
+        );
+        assert!(!e.contains("collect."), "only the differing keys: {e}");
+        // Nothing prepared there: an error that names the file, not a panic.
+        std::fs::remove_file(dir.path().join("config.toml")).unwrap();
+        let e = format!("{:#}", same_as_prepared(&load(&[])).unwrap_err());
+        assert!(e.contains("config.toml"), "{e}");
+    }
 
     #[test]
     fn a_dataset_subset_keeps_the_prepare_entries_it_collects_with() {

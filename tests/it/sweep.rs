@@ -54,7 +54,7 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
             vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.display().to_string()];
         args.extend(["--seeds".to_string(), "1".into()]);
         for kv in TINY {
-            args.extend(["--set".to_string(), kv.to_string()]);
+            args.extend(["--set".to_string(), kv.to_string(), "--prepare-set".into(), kv.to_string()]);
         }
         let first = offcomm(cwd.path(), &args);
         assert_success(&first);
@@ -67,6 +67,14 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
         assert_success(&again);
         let log = String::from_utf8_lossy(&again.stderr);
         assert!(log.contains(&format!("({done} done before)")), "{log}");
+        if text.contains("[[sweep.prepare]]") {
+            // The medium policy exists now; other prepare settings must not reuse it silently.
+            let mut other = args.clone();
+            other.extend(["--prepare-set".to_string(), "learner.steps=5".into()]);
+            let refused = offcomm(cwd.path(), &other);
+            let log = String::from_utf8_lossy(&refused.stderr);
+            assert!(!refused.status.success() && log.contains("this sweep: learner.steps = 5"), "{log}");
+        }
 
         let report = offcomm(cwd.path(), &["report".to_string(), out.display().to_string()]);
         assert_success(&report);
