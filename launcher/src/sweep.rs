@@ -162,18 +162,20 @@ pub(crate) fn out_dir(path: &Path, cli: Option<&Path>, file: Option<&Path>) -> R
     Ok(if out.is_absolute() { out } else { std::env::current_dir()?.join(out) })
 }
 
-/// A prepare entry's run name and the policy file it leaves (`runs/<config stem>/learner/
-/// policy.bin`, where `offcomm run` of it trains); the file's presence means it is done.
-fn prepared(p: &Prepare) -> (String, PathBuf) {
-    let stem = p.config.file_stem().unwrap_or_default().to_string_lossy().into_owned();
-    let done = PathBuf::from("runs").join(&stem).join("learner").join("policy.bin");
-    (stem, done)
+/// A prepare entry resolved with the sweep's `--prepare-set`: the config `offcomm run` of it
+/// trains with (and writes beside its outputs) and the policy file it leaves there, whose
+/// presence means it is done.
+fn prepare_run(p: &Prepare, prepare_extra: &[String]) -> Result<(offcomm_settings::Config, PathBuf)> {
+    let cfg = offcomm_settings::Config::load(&p.config, prepare_extra, None)
+        .with_context(|| format!("reading the prepare config {}", p.config.display()))?;
+    let policy = offcomm_learner::run::learner_dir(&cfg).join("policy.bin");
+    Ok((cfg, policy))
 }
 
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
-/// whose policy one of them collects with (`collect.policy`, after the overrides its
-/// collection gets: `--set` and the dataset's own `set`).
-fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String]) -> Result<()> {
+/// (resolved with `--prepare-set`) whose policy one of them collects with (`collect.policy`,
+/// after the overrides its collection gets: `--set` and the dataset's own `set`).
+fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra: &[String]) -> Result<()> {
     let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
     if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
         bail!("no dataset `{bad}` in the sweep; it has {}", known.join(", "));
@@ -186,9 +188,13 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String]) -> Result<()>
             .with_context(|| format!("reading the dataset config {}", d.config.display()))?;
         policies.extend(cfg.collect.policy);
     }
-    // Loading resolves the policy path against the working directory; so does this.
-    let here = std::env::current_dir()?;
-    s.prepare.retain(|p| policies.contains(&here.join(prepared(p).1)));
+    let mut kept = Vec::new();
+    for p in std::mem::take(&mut s.prepare) {
+        if policies.contains(&prepare_run(&p, prepare_extra)?.1) {
+            kept.push(p);
+        }
+    }
+    s.prepare = kept;
     Ok(())
 }
 
@@ -259,7 +265,7 @@ pub fn run(
         }
     }
     if let Some(only) = datasets {
-        only_datasets(&mut s, only, extra)?;
+        only_datasets(&mut s, only, extra, prepare_extra)?;
     }
     s.set.extend(extra.iter().cloned());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
@@ -267,15 +273,14 @@ pub fn run(
     let exe = std::env::current_exe().context("locating the offcomm executable")?;
 
     for p in &s.prepare {
-        let (stem, done) = prepared(p);
+        let (want, done) = prepare_run(p, prepare_extra)?;
         if done.exists() {
-            let want = offcomm_settings::Config::load(&p.config, prepare_extra, None)
-                .with_context(|| format!("reading the prepare config {}", p.config.display()))?;
             same_as_prepared(&want)?;
             eprintln!("sweep: prepared already: {} ({})", p.config.display(), done.display());
             continue;
         }
         eprintln!("sweep: preparing {}", p.config.display());
+        let stem = p.config.file_stem().unwrap_or_default().to_string_lossy();
         step(
             &exe,
             &with_sets(vec!["run".into(), p.config.display().to_string()], prepare_extra),
@@ -509,16 +514,17 @@ mod tests {
         let (mut s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
         assert_eq!((s.datasets.len(), s.prepare.len()), (6, 6));
         let only = ["MMM-medium-random".to_string(), "5z_vs_1ul-medium-random".to_string()];
-        only_datasets(&mut s, &only, &[]).unwrap();
+        only_datasets(&mut s, &only, &[], &[]).unwrap();
         let names: Vec<_> = s.datasets.iter().map(|d| d.name.as_str()).collect();
         assert_eq!(names, ["5z_vs_1ul-medium-random", "MMM-medium-random"]);
-        let prepared: Vec<_> = s.prepare.iter().map(|p| prepared(p).0).collect();
+        let prepared: Vec<_> =
+            s.prepare.iter().map(|p| p.config.file_stem().unwrap().to_string_lossy().into_owned()).collect();
         assert_eq!(prepared, ["5z_vs_1ul-medium-train", "MMM-medium-train"]);
         // An override that moves a dataset's policy drops its prepare entry.
         let (mut s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
-        only_datasets(&mut s, &only[..1], &["collect.policy=\"elsewhere.bin\"".into()]).unwrap();
+        only_datasets(&mut s, &only[..1], &["collect.policy=\"elsewhere.bin\"".into()], &[]).unwrap();
         assert!(s.prepare.is_empty());
-        let err = only_datasets(&mut s, &["Room-nope".into()], &[]).unwrap_err().to_string();
+        let err = only_datasets(&mut s, &["Room-nope".into()], &[], &[]).unwrap_err().to_string();
         assert!(err.contains("no dataset `Room-nope`"), "{err}");
     }
 }
