@@ -17,11 +17,16 @@
 //! [[sweep.datasets]]
 //! name = "Room-expert-expert"
 //! config = "../room-expert-expert.toml"
+//! set = ["learner.steps=6000"]      # optional: this dataset's collection and runs
 //!
 //! [[sweep.methods]]
 //! name = "MHCI"
 //! set = ["learner.method=\"mhci\""]
 //! ```
+//!
+//! A training run gets the overrides general to particular, the sweep's, its dataset's, its
+//! method's, and the command line's `--set` last (the last of one key wins); a collection gets
+//! its dataset's, then `--set`.
 //!
 //! Each dataset is collected once into `<out>/datasets/<name>/` and served read-only (a
 //! mixture over it) to every run that trains on it, so concurrent runs share it safely. Run
@@ -84,7 +89,8 @@ pub struct Prepare {
 pub struct Named {
     pub name: String,
     pub config: PathBuf,
-    /// Overrides for this dataset's runs (after the sweep's, before the method's).
+    /// Overrides for this dataset's collection and runs (after the sweep's, before the method's
+    /// and the command line's).
     #[serde(default)]
     pub set: Vec<String>,
     /// Zero some senders' messages in a share of the episodes after collection (paper,
@@ -174,7 +180,7 @@ fn prepare_run(p: &Prepare, prepare_extra: &[String]) -> Result<(offcomm_setting
 
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
 /// (resolved with `--prepare-set`) whose policy one of them collects with (`collect.policy`,
-/// after the overrides its collection gets: `--set` and the dataset's own `set`).
+/// after the overrides its collection gets: the dataset's own `set`, then `--set`).
 fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra: &[String]) -> Result<()> {
     let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
     if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
@@ -183,7 +189,7 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra
     s.datasets.retain(|d| only.contains(&d.name));
     let mut policies = Vec::new();
     for d in &s.datasets {
-        let sets: Vec<String> = extra.iter().chain(&d.set).cloned().collect(); // as collection gets them
+        let sets: Vec<String> = d.set.iter().chain(extra).cloned().collect(); // as collection gets them
         let cfg = offcomm_settings::Config::load(&d.config, &sets, None)
             .with_context(|| format!("reading the dataset config {}", d.config.display()))?;
         policies.extend(cfg.collect.policy);
@@ -267,7 +273,6 @@ pub fn run(
     if let Some(only) = datasets {
         only_datasets(&mut s, only, extra, prepare_extra)?;
     }
-    s.set.extend(extra.iter().cloned());
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::copy(path, out.join("sweep.toml")).context("copying the sweep file beside its outputs")?;
     let exe = std::env::current_exe().context("locating the offcomm executable")?;
@@ -301,7 +306,7 @@ pub fn run(
                 "--out".into(),
                 dir.display().to_string(),
             ];
-            step(&exe, &with_sets(args, extra.iter().chain(&d.set)), &log)?;
+            step(&exe, &with_sets(args, d.set.iter().chain(extra)), &log)?;
             let mut store = dir.join("dataset").display().to_string();
             if let Some(m) = &d.mask {
                 let masked = dir.join("masked");
@@ -352,14 +357,7 @@ pub fn run(
                     skipped += 1;
                     continue;
                 }
-                let args = vec![
-                    "train".to_string(),
-                    d.config.display().to_string(),
-                    "--out".into(),
-                    dir.display().to_string(),
-                ];
-                let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
-                let args = with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set));
+                let args = train_args(&s, d, m, seed, mix, &dir, extra);
                 todo.push_back(Job {
                     label: RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed },
                     dir,
@@ -446,6 +444,23 @@ pub fn run(
     Ok(0)
 }
 
+/// The `offcomm train` arguments of one run on the served mixture `mix`: the file's overrides,
+/// general to particular, then the command line's `extra` (the last of one key wins).
+fn train_args(
+    s: &Sweep,
+    d: &Named,
+    m: &Method,
+    seed: u64,
+    mix: &Path,
+    dir: &Path,
+    extra: &[String],
+) -> Vec<String> {
+    let args =
+        vec!["train".to_string(), d.config.display().to_string(), "--out".into(), dir.display().to_string()];
+    let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
+    with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set).chain(extra))
+}
+
 /// `args` followed by `--set KV` for each override.
 fn with_sets<'a>(mut args: Vec<String>, sets: impl IntoIterator<Item = &'a String>) -> Vec<String> {
     for kv in sets {
@@ -506,6 +521,22 @@ mod tests {
         std::fs::remove_file(dir.path().join("config.toml")).unwrap();
         let e = format!("{:#}", same_as_prepared(&load(&[])).unwrap_err());
         assert!(e.contains("config.toml"), "{e}");
+    }
+
+    #[test]
+    fn the_command_line_overrides_the_files_per_dataset_settings() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/table1-room.toml");
+        let (s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
+        let steps = |d: &Named, extra: &[String]| {
+            let args = train_args(&s, d, &s.methods[0], 1, Path::new("m"), Path::new("r"), extra);
+            let last = args.iter().rev().find(|a| a.starts_with("learner.steps=")).cloned();
+            last.unwrap().trim_start_matches("learner.steps=").to_string()
+        };
+        let mixture = s.datasets.iter().find(|d| d.name == "Room-medium-random").unwrap();
+        let plain = s.datasets.iter().find(|d| d.name == "Room-medium").unwrap();
+        assert_eq!((steps(plain, &[]), steps(mixture, &[])), ("3000".into(), "6000".into()));
+        let extra = ["learner.steps=4".to_string()];
+        assert_eq!((steps(plain, &extra), steps(mixture, &extra)), ("4".into(), "4".into()));
     }
 
     #[test]
