@@ -204,11 +204,18 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     let mut table: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
     let mut methods: Vec<String> = Vec::new();
     let mut skipped = Vec::new();
+    let mut training = Vec::new();
     for r in &runs {
-        let Some(&(_, last)) = r.curve.last() else {
+        let Some(&(step, last)) = r.curve.last() else {
             skipped.push(r.dir.display().to_string());
             continue;
         };
+        // A run stopped or still going before its last step has no final score yet: its latest
+        // evaluation beside the others' final ones would be a number the table does not mean.
+        if step < r.cfg.learner.steps as f64 {
+            training.push(format!("{} (step {step} of {})", r.dir.display(), r.cfg.learner.steps));
+            continue;
+        }
         let expert = expert_return(&r.cfg, &mut cache)?;
         let norm = |v: f64| if expert.abs() > 1e-12 { 100.0 * v / expert } else { f64::NAN };
         let curve = r.curve.iter().map(|&(s, v)| (s, norm(v))).collect();
@@ -255,6 +262,13 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     }
     if !skipped.is_empty() {
         writeln!(md, "\nNot evaluated yet (left out): {}", skipped.join(", "))?;
+    }
+    if !training.is_empty() {
+        writeln!(
+            md,
+            "\nNot finished (left out; an interrupted sweep resumes them): {}",
+            training.join(", ")
+        )?;
     }
 
     // Head table (paper Table 5). Which head is which is arbitrary in every seed (any
@@ -346,4 +360,37 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
         }
     }
     Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run folder as `offcomm sweep` leaves it, evaluated at `evaluated` of 4 steps.
+    fn run(dir: &Path, seed: u64, evaluated: &[u64]) {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/room-expert-expert.toml");
+        let sets = ["learner.steps=4".to_string(), "eval.episodes=2".into()];
+        Config::load(&file, &sets, Some(dir)).unwrap().write_resolved().unwrap();
+        let label = RunLabel { dataset: "Room-expert-expert".into(), method: "MHCI".into(), seed };
+        std::fs::write(dir.join("run.json"), serde_json::to_vec(&label).unwrap()).unwrap();
+        let mut csv = String::from("step,episodes,mean_return,success_rate\n");
+        for s in evaluated {
+            csv += &format!("{s},2,{}.0,1.0\n", s);
+        }
+        std::fs::create_dir_all(dir.join("learner")).unwrap();
+        std::fs::write(dir.join("learner").join("eval.csv"), csv).unwrap();
+    }
+
+    #[test]
+    fn an_unfinished_run_is_named_and_left_out_of_the_scores() {
+        let out = tempfile::tempdir().unwrap();
+        let (done, going) = (out.path().join("seed1"), out.path().join("seed2"));
+        run(&done, 1, &[2, 4]);
+        run(&going, 2, &[2]);
+        let md = report(&[out.path().to_path_buf()]).unwrap();
+        assert!(md.contains("(n = 1)"), "{md}");
+        let note = md.lines().find(|l| l.starts_with("Not finished")).expect("a line for the unfinished run");
+        assert!(note.contains(&format!("{} (step 2 of 4)", going.display())), "{note}");
+        assert!(!note.contains(&done.display().to_string()), "{note}");
+    }
 }
