@@ -189,7 +189,7 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra
     s.datasets.retain(|d| only.contains(&d.name));
     let mut policies = Vec::new();
     for d in &s.datasets {
-        let sets: Vec<String> = d.set.iter().chain(extra).cloned().collect(); // as collection gets them
+        let sets: Vec<String> = collection_sets(d, extra).cloned().collect();
         let cfg = offcomm_settings::Config::load(&d.config, &sets, None)
             .with_context(|| format!("reading the dataset config {}", d.config.display()))?;
         policies.extend(cfg.collect.policy);
@@ -306,7 +306,7 @@ pub fn run(
                 "--out".into(),
                 dir.display().to_string(),
             ];
-            step(&exe, &with_sets(args, d.set.iter().chain(extra)), &log)?;
+            step(&exe, &with_sets(args, collection_sets(d, extra)), &log)?;
             let mut store = dir.join("dataset").display().to_string();
             if let Some(m) = &d.mask {
                 let masked = dir.join("masked");
@@ -459,6 +459,11 @@ fn train_args(
         vec!["train".to_string(), d.config.display().to_string(), "--out".into(), dir.display().to_string()];
     let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
     with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set).chain(extra))
+}
+
+/// The overrides a dataset's collection gets, in order: its own `set`, then the command line's.
+fn collection_sets<'a>(d: &'a Named, extra: &'a [String]) -> impl Iterator<Item = &'a String> {
+    d.set.iter().chain(extra)
 }
 
 /// `args` followed by `--set KV` for each override.
