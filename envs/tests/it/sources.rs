@@ -55,13 +55,21 @@ fn room_config(agents: u32, width: u32, height: u32, episode_limit: u32) -> EnvC
     EnvConfig::Room(RoomConfig { agents, width: Some(width), height, episode_limit, ..RoomConfig::default() })
 }
 
-/// Mean return of `source` over `seeds`, and the smallest.
-fn returns(cfg: &EnvConfig, source: &str, seeds: std::ops::Range<u64>) -> (f32, f32) {
+/// Return and length of each episode `source` plays, one per seed.
+fn play(cfg: &EnvConfig, source: &mut dyn Source, seeds: std::ops::Range<u64>) -> Vec<(f32, f32)> {
     let mut env = cfg.build().unwrap();
-    let mut source = make_source(source, cfg).unwrap();
-    let rets: Vec<f32> = seeds.map(|s| run_episode(&mut *env, &mut *source, s, 0, s).ret()).collect();
-    let mean = rets.iter().sum::<f32>() / rets.len() as f32;
-    (mean, rets.iter().copied().fold(f32::INFINITY, f32::min))
+    seeds.map(|s| run_episode(&mut *env, source, s, 0, s)).map(|ep| (ep.ret(), ep.steps as f32)).collect()
+}
+
+fn mean(xs: impl ExactSizeIterator<Item = f32>) -> f32 {
+    let n = xs.len() as f32;
+    xs.sum::<f32>() / n
+}
+
+/// Mean return of the source named `source` over `seeds`, and the smallest.
+fn returns(cfg: &EnvConfig, source: &str, seeds: std::ops::Range<u64>) -> (f32, f32) {
+    let played = play(cfg, &mut *make_source(source, cfg).unwrap(), seeds);
+    (mean(played.iter().map(|p| p.0)), played.iter().map(|p| p.0).fold(f32::INFINITY, f32::min))
 }
 
 #[test]
@@ -127,5 +135,54 @@ fn source_labels() {
     let cfg = EnvConfig::Room(RoomConfig::default());
     for &name in source_names(&cfg) {
         assert_eq!(make_source(name, &cfg).unwrap().name(), name);
+    }
+}
+
+/// The expert's policy with its messages dropped: every inbox is empty, so each agent finds its
+/// goal by seeing it (from its column or while searching the top row).
+struct Silent(RoomExpert);
+
+impl Source for Silent {
+    fn name(&self) -> &str {
+        "silent"
+    }
+    fn begin(&mut self, spec: &offcomm_wire::EnvSpec, seed: u64) {
+        self.0.begin(spec, seed);
+    }
+    fn communicate(&mut self, _obs: &[f32], sent: &mut [f32]) {
+        sent.fill(0.0);
+    }
+    fn act(&mut self, obs: &[f32], received: &[f32], avail: &[u8], actions: &mut [u16]) {
+        self.0.act(obs, received, avail, actions);
+    }
+}
+
+/// Mean return and mean length of `source`'s episodes over seeds `0..count`.
+fn return_and_length(cfg: &EnvConfig, source: &mut dyn Source, count: u64) -> (f32, f32) {
+    let played = play(cfg, source, 0..count);
+    (mean(played.iter().map(|p| p.0)), mean(played.iter().map(|p| p.1)))
+}
+
+/// What communication is worth to the expert in Room (docs/results.md cites these figures,
+/// printed with `--nocapture`): with the default limit of 20 steps the expert without its
+/// messages still reaches every goal, searching the top row, only later; with a limit of 10 the
+/// messages decide the score.
+#[test]
+fn without_messages_the_expert_is_slower_and_misses_goals_only_under_a_short_limit() {
+    for (limit, silent_share) in [(20, 1.0..=1.0), (10, 0.5..=0.9)] {
+        let cfg = room_config(8, 8, 4, limit);
+        let EnvConfig::Room(room) = &cfg else { unreachable!() };
+        let mut silent = Silent(RoomExpert::new(room.layout().unwrap(), Protocol::One));
+        let mut expert = make_source("expert1", &cfg).unwrap();
+        let (silent_ret, silent_len) = return_and_length(&cfg, &mut silent, 2000);
+        let (expert_ret, expert_len) = return_and_length(&cfg, &mut *expert, 2000);
+        println!(
+            "limit {limit}: expert {expert_ret:.3} in {expert_len:.2} steps, without messages \
+             {silent_ret:.3} ({:.1}%) in {silent_len:.2} steps",
+            100.0 * silent_ret / expert_ret
+        );
+        assert_eq!(expert_ret, 8.0, "limit {limit}: the expert reaches every goal");
+        assert!(silent_len > expert_len + 1.0, "limit {limit}: searching takes longer");
+        assert!(silent_share.contains(&(silent_ret / expert_ret)), "limit {limit}: {silent_ret}");
     }
 }
