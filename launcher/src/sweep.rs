@@ -67,6 +67,8 @@ pub struct Sweep {
     pub seeds: Vec<u64>,
     #[serde(default)]
     pub parallel: Option<usize>,
+    /// Overrides for every collection and run (before a dataset's, a method's and the
+    /// command line's); not for the prepare runs, which `--prepare-set` reaches.
     #[serde(default)]
     pub set: Vec<String>,
     #[serde(default)]
@@ -180,7 +182,7 @@ fn prepare_run(p: &Prepare, prepare_extra: &[String]) -> Result<(offcomm_setting
 
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
 /// (resolved with `--prepare-set`) whose policy one of them collects with (`collect.policy`,
-/// after the overrides its collection gets: the dataset's own `set`, then `--set`).
+/// after the overrides its collection gets: [`collection_sets`]).
 fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra: &[String]) -> Result<()> {
     let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
     if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
@@ -189,7 +191,7 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra
     s.datasets.retain(|d| only.contains(&d.name));
     let mut policies = Vec::new();
     for d in &s.datasets {
-        let sets: Vec<String> = collection_sets(d, extra).cloned().collect();
+        let sets: Vec<String> = collection_sets(s, d, extra).cloned().collect();
         let cfg = offcomm_settings::Config::load(&d.config, &sets, None)
             .with_context(|| format!("reading the dataset config {}", d.config.display()))?;
         policies.extend(cfg.collect.policy);
@@ -306,7 +308,7 @@ pub fn run(
                 "--out".into(),
                 dir.display().to_string(),
             ];
-            step(&exe, &with_sets(args, collection_sets(d, extra)), &log)?;
+            step(&exe, &with_sets(args, collection_sets(&s, d, extra)), &log)?;
             let mut store = dir.join("dataset").display().to_string();
             if let Some(m) = &d.mask {
                 let masked = dir.join("masked");
@@ -461,9 +463,10 @@ fn train_args(
     with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set).chain(extra))
 }
 
-/// The overrides a dataset's collection gets, in order: its own `set`, then the command line's.
-fn collection_sets<'a>(d: &'a Named, extra: &'a [String]) -> impl Iterator<Item = &'a String> {
-    d.set.iter().chain(extra)
+/// The overrides a dataset's collection gets, in order: the sweep's `set`, the dataset's own,
+/// then the command line's (a training run gets the method's between the last two).
+fn collection_sets<'a>(s: &'a Sweep, d: &'a Named, extra: &'a [String]) -> impl Iterator<Item = &'a String> {
+    s.set.iter().chain(&d.set).chain(extra)
 }
 
 /// `args` followed by `--set KV` for each override.
@@ -542,6 +545,25 @@ mod tests {
         assert_eq!((steps(plain, &[]), steps(mixture, &[])), ("3000".into(), "6000".into()));
         let extra = ["learner.steps=4".to_string()];
         assert_eq!((steps(plain, &extra), steps(mixture, &extra)), ("4".into(), "4".into()));
+    }
+
+    #[test]
+    fn the_sweeps_own_settings_reach_the_collections() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/table1-room-limit10.toml");
+        let (s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
+        assert!(s.set.contains(&"env.episode_limit=10".to_string()), "{:?}", s.set);
+        for d in &s.datasets {
+            let limit = |sets: Vec<String>| {
+                let cfg = offcomm_settings::Config::load(&d.config, &sets, None).unwrap();
+                match cfg.env {
+                    offcomm_envs::EnvConfig::Room(room) => room.episode_limit,
+                    other => panic!("{}: not Room: {other:?}", d.name),
+                }
+            };
+            assert_eq!(limit(collection_sets(&s, d, &[]).cloned().collect()), 10, "{}", d.name);
+            let cli = ["env.episode_limit=7".to_string()];
+            assert_eq!(limit(collection_sets(&s, d, &cli).cloned().collect()), 7, "{}: --set last", d.name);
+        }
     }
 
     #[test]
