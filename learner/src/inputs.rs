@@ -152,6 +152,26 @@ impl Inputs {
         })
     }
 
+    /// The same inputs with the episodes where `keep` is false taken out of the masks, the
+    /// rows and the host mask (so out of the critic's and the actor's losses), and left in
+    /// `held` (so in the imitation loss): `learner.rl_sources`.
+    pub fn only_rl_episodes(mut self, keep: &[bool]) -> Inputs {
+        let b = self.b as usize;
+        debug_assert_eq!(keep.len(), b);
+        for (i, m) in self.mask_host.iter_mut().enumerate() {
+            if !keep[i % b] {
+                *m = 0.0;
+            }
+        }
+        self.row_steps.retain(|&(_, e)| keep[e]);
+        let rows: Vec<i64> = self.row_steps.iter().map(|&(tt, e)| (tt * b + e) as i64).collect();
+        let device = self.mask.device();
+        self.rows = Tensor::from_slice(&rows).to_device(device);
+        self.mask = Tensor::from_slice(&self.mask_host).view([self.t, self.b]).to_device(device);
+        self.agent_mask = self.mask.unsqueeze(-1).expand_as(&self.agent_mask).contiguous();
+        self
+    }
+
     /// The agents' id one-hots, (T, B, n, n).
     pub fn ids(&self, n: i64) -> Tensor {
         Tensor::eye(n, (Kind::Float, self.obs.device())).expand([self.t, self.b, n, n], false)

@@ -265,13 +265,41 @@ impl Trainer {
 
     /// The losses of a batch without training (for tests and evaluation of the learner).
     pub fn losses(&self, batch: &Batch) -> Result<Losses, LearnerError> {
+        Ok(self.compute(&self.inputs(batch)?)?.0)
+    }
+
+    /// `batch` as tensors, its episodes outside `rl_sources` (if set) kept for imitation only.
+    fn inputs(&self, batch: &Batch) -> Result<Inputs, LearnerError> {
         let inp = Inputs::new(batch, &self.spec, self.cfg.skip_zero_messages, self.device)?;
-        Ok(self.compute(&inp)?.0)
+        let wanted = &self.cfg.rl_sources;
+        if wanted.is_empty() {
+            return Ok(inp);
+        }
+        if let Some(missing) = wanted.iter().find(|l| !batch.sources.contains(l)) {
+            return Err(LearnerError::Config {
+                key: "rl_sources".into(),
+                why: format!(
+                    "no source `{missing}` in the dataset (its sources: {})",
+                    batch.sources.join(", ")
+                ),
+            });
+        }
+        let keep: Vec<bool> =
+            inp.source.iter().map(|&s| wanted.contains(&batch.sources[s as usize])).collect();
+        let inp = inp.only_rl_episodes(&keep);
+        if inp.row_steps.is_empty() {
+            return Err(LearnerError::Batch(format!(
+                "the batch holds no episode of learner.rl_sources ({}): give those sources weight in \
+                 learner.sources",
+                wanted.join(", ")
+            )));
+        }
+        Ok(inp)
     }
 
     /// One training step on `batch`.
     pub fn step(&mut self, batch: &Batch) -> Result<StepStats, LearnerError> {
-        let inp = Inputs::new(batch, &self.spec, self.cfg.skip_zero_messages, self.device)?;
+        let inp = self.inputs(batch)?;
         let (l, heads) = self.compute(&inp)?;
         for g in [&mut self.actor, &mut self.comm, &mut self.critic] {
             g.zero_grad();
@@ -655,6 +683,58 @@ mod tests {
                 assert_eq!(x.double_value(&[]), y.double_value(&[]), "{method:?}");
             }
         }
+    }
+
+    /// The episodes `keep` of `batch`, padded to the same T.
+    fn episodes(batch: &Batch, keep: &[usize]) -> Batch {
+        fn pick<X: Copy>(v: &[X], b: usize, keep: &[usize]) -> Vec<X> {
+            let w = v.len() / b;
+            keep.iter().flat_map(|&e| v[e * w..][..w].to_vec()).collect()
+        }
+        let b = batch.batch_size as usize;
+        Batch {
+            spec: batch.spec.clone(),
+            batch_size: keep.len() as u32,
+            max_steps: batch.max_steps,
+            sources: batch.sources.clone(),
+            source: pick(&batch.source, b, keep),
+            ids: pick(&batch.ids, b, keep),
+            obs: pick(&batch.obs, b, keep),
+            state: pick(&batch.state, b, keep),
+            avail: pick(&batch.avail, b, keep),
+            actions: pick(&batch.actions, b, keep),
+            messages: pick(&batch.messages, b, keep),
+            reward: pick(&batch.reward, b, keep),
+            terminated: pick(&batch.terminated, b, keep),
+            filled: pick(&batch.filled, b, keep),
+        }
+    }
+
+    #[test]
+    fn rl_sources_train_the_policy_on_their_episodes_and_imitate_every_message() {
+        let spec = tiny();
+        let full = synthetic::batch(&spec, &[5, 2, 6, 3], 4); // expert1, expert2, expert1, expert2
+        let only =
+            LearnerConfig { rl_sources: vec!["expert1".into()], ..small(CommMethod::Mhci, Fusion::Learned) };
+        let all = Trainer::new(&spec, &small(CommMethod::Mhci, Fusion::Learned), 3).unwrap();
+        let restricted = Trainer::new(&spec, &only, 3).unwrap();
+        let (a, r) = (all.losses(&full).unwrap(), restricted.losses(&full).unwrap());
+        let sub = all.losses(&episodes(&full, &[0, 2])).unwrap();
+        let v = |x: &Tensor| x.double_value(&[]);
+        // Critic and actor: those of the expert1 episodes alone, not those of the whole batch.
+        for (x, y, z) in [(&r.critic, &sub.critic, &a.critic), (&r.actor, &sub.actor, &a.actor)] {
+            assert!((v(x) - v(y)).abs() <= 1e-5 * v(y).abs().max(1e-3), "{} vs {}", v(x), v(y));
+            assert!((v(x) - v(z)).abs() > 1e-4 * v(z).abs().max(1e-3), "{} vs {}", v(x), v(z));
+        }
+        // Imitation: every episode's messages, expert2's too.
+        assert_eq!(v(&r.imitation), v(&a.imitation));
+        assert_ne!(v(&r.imitation), v(&sub.imitation));
+
+        let unknown = LearnerConfig { rl_sources: vec!["oracle".into()], ..only.clone() };
+        let err = Trainer::new(&spec, &unknown, 3).unwrap().losses(&full).unwrap_err().to_string();
+        assert!(err.contains("rl_sources") && err.contains("oracle") && err.contains("expert2"), "{err}");
+        let none = Trainer::new(&spec, &only, 3).unwrap().losses(&episodes(&full, &[1, 3])).unwrap_err();
+        assert!(none.to_string().contains("no episode of learner.rl_sources"), "{none}");
     }
 
     #[test]

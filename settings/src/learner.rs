@@ -163,6 +163,12 @@ pub struct LearnerConfig {
     pub seed: u64,
     /// Which sources batches draw from (see [`BatchSources`]).
     pub sources: BatchSources,
+    /// Source labels whose episodes train the critic and the actor (ICQ); the other sources'
+    /// episodes only train the imitation heads, on their messages. Empty (the default, and the
+    /// paper): every episode trains everything. A diagnostic, e.g. `["expert1", "expert2"]`
+    /// on Room-expert-expert-medium learns messages from all three sources and the policy from
+    /// the experts' episodes only.
+    pub rl_sources: Vec<String>,
     /// Steps between weight publications; actors evaluate each published version.
     pub eval_every: u64,
     /// Steps between checkpoints (a killed learner resumes from the last one).
@@ -205,6 +211,7 @@ impl Default for LearnerConfig {
             steps: 2000,
             seed: 0,
             sources: BatchSources::default(),
+            rl_sources: Vec::new(),
             eval_every: 250,
             checkpoint_every: 500,
             log_every: 10,
@@ -282,6 +289,14 @@ impl LearnerConfig {
             }
         }
         self.sources.to_wire()?;
+        for (i, label) in self.rl_sources.iter().enumerate() {
+            if label.is_empty() || self.rl_sources[..i].contains(label) {
+                return bad(
+                    "rl_sources",
+                    format!("{:?}: labels must be non-empty and distinct", self.rl_sources),
+                );
+            }
+        }
         Ok(())
     }
 
