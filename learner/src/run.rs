@@ -7,6 +7,8 @@
 //! - `curve.png`: both, plotted;
 //! - `heads.csv`: which head each source's messages go to (paper Table 5), over held-out
 //!   batches at the end, for the methods that imitate;
+//! - `actor_weights.csv`: per source, its share of the actor loss's agent-steps and of the
+//!   actor's weight on them (`k_i(s) B w`, see `ActorWeights`), over the same batches;
 //! - `checkpoint.ot`, every `checkpoint_every` steps and at the end; a restarted learner
 //!   resumes from it, and the rest of its curve is the one the uninterrupted run would have
 //!   drawn (batch k is a function of the seed and k, evaluation episodes of the version);
@@ -27,7 +29,7 @@ use offcomm_settings::{topics, Config};
 use offcomm_transport::{Subscriber, Transport};
 use offcomm_wire::{EvalResult, Message, Weights};
 
-use crate::{HeadCounts, StepStats, Trainer};
+use crate::{ActorWeights, HeadCounts, StepStats, Trainer};
 
 /// How long the learner waits for the score of one weights version.
 const EVAL_TIMEOUT: Duration = Duration::from_secs(300);
@@ -176,24 +178,26 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
     }
 
     // The end of a complete run: final weights (already published when evaluating, at the
-    // last step), head table, curve.
+    // last step), head table, actor weights, curve.
     let frame = frame(&trainer)?;
     if !evaluating {
         weights.send(&frame).context("publishing weights")?;
     }
     write_atomic(&dir.join("policy.bin"), &frame)?;
-    let heads = if lc.imitates() {
-        let mut table = HeadCounts::default();
-        for _ in 0..HEAD_BATCHES {
-            let batch = batches.next_batch().context("asking for a batch for the head table")?;
+    let mut heads = lc.imitates().then(HeadCounts::default);
+    let mut actor = ActorWeights::default();
+    for _ in 0..HEAD_BATCHES {
+        let batch = batches.next_batch().context("asking for a batch for the head table")?;
+        if let Some(table) = heads.as_mut() {
             table.add(&trainer.head_assignment(&batch)?);
         }
-        write_atomic(&dir.join("heads.csv"), heads_csv(&table).as_bytes())?;
-        Some(table)
-    } else {
-        None
-    };
+        actor.add(&trainer.actor_weights(&batch)?);
+    }
     drop(batches);
+    if let Some(table) = &heads {
+        write_atomic(&dir.join("heads.csv"), heads_csv(table).as_bytes())?;
+    }
+    write_atomic(&dir.join("actor_weights.csv"), actor_weights_csv(&actor).as_bytes())?;
     crate::curve::plot(&dir).context("plotting the learning curve")?;
     Ok(RunSummary { steps: trainer.steps(), resumed_from, last_eval, heads, dir })
 }
@@ -403,6 +407,14 @@ fn heads_csv(table: &HeadCounts) -> String {
             out.push_str(&format!(",{s:.4}"));
         }
         out.push('\n');
+    }
+    out
+}
+
+fn actor_weights_csv(table: &ActorWeights) -> String {
+    let mut out = String::from("source,agent_steps,step_share,weight_share\n");
+    for (source, (steps, weight)) in table.shares() {
+        out.push_str(&format!("{source},{},{steps:.4},{weight:.4}\n", table.by_source[&source].0));
     }
     out
 }

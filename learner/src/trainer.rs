@@ -98,6 +98,33 @@ impl HeadCounts {
     }
 }
 
+/// Per source label, its agent-steps in the actor's loss and the actor's weight on them: the sum
+/// of `k_i(s) B w` (the factor of `log pi(a_data)` in ICQ's actor loss). A source whose share of
+/// the weight is below its share of the steps has its actions imitated less than their number.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ActorWeights {
+    /// label -> (agent-steps, weight)
+    pub by_source: BTreeMap<String, (f64, f64)>,
+}
+
+impl ActorWeights {
+    /// Adds another batch's sums.
+    pub fn add(&mut self, other: &ActorWeights) {
+        for (source, &(steps, weight)) in &other.by_source {
+            let mine = self.by_source.entry(source.clone()).or_default();
+            mine.0 += steps;
+            mine.1 += weight;
+        }
+    }
+
+    /// Per source, (share of the agent-steps, share of the weight); 0 where the total is 0.
+    pub fn shares(&self) -> BTreeMap<String, (f64, f64)> {
+        let (steps, weight) = self.by_source.values().fold((0.0, 0.0), |a, x| (a.0 + x.0, a.1 + x.1));
+        let share = |x: f64, total: f64| if total > 0.0 { x / total } else { 0.0 };
+        self.by_source.iter().map(|(l, &(s, w))| (l.clone(), (share(s, steps), share(w, weight)))).collect()
+    }
+}
+
 /// What a checkpoint must match to be restored into a learner.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct Shape {
@@ -385,7 +412,8 @@ impl Trainer {
             let w = softmax_over_batch(&(grid(&adv) / self.cfg.beta), &inp.agent_mask, 1);
             (grid(&k.detach()), w)
         });
-        let actor = -(coe * w * logp * &inp.agent_mask).sum(Kind::Float) / inp.agent_mask.sum(Kind::Float);
+        let actor_weights = coe * w * &inp.agent_mask;
+        let actor = -(&actor_weights * logp).sum(Kind::Float) / inp.agent_mask.sum(Kind::Float);
 
         let count = inp.row_steps.len() as f64;
         let losses = Losses {
@@ -395,6 +423,7 @@ impl Trainer {
             critic,
             actor,
             imitation,
+            actor_weights,
         };
         Ok((losses, roll.heads))
     }
@@ -473,6 +502,29 @@ impl Trainer {
                 let label = &batch.sources[inp.source[episode] as usize];
                 out.counts.get_mut(label).expect("every label listed")[c as usize] += 1;
             }
+        }
+        Ok(out)
+    }
+
+    /// The actor's weight on each source's steps in `batch` (see [`ActorWeights`]).
+    pub fn actor_weights(&self, batch: &Batch) -> Result<ActorWeights, LearnerError> {
+        let inp = self.inputs(batch)?;
+        let (weights, steps) = tch::no_grad(|| -> Result<_, LearnerError> {
+            let l = self.compute(&inp)?.0;
+            let per_episode = |x: &Tensor| x.sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Double);
+            Ok((per_episode(&l.actor_weights), per_episode(&inp.agent_mask)))
+        })?;
+        let weights = Vec::<f64>::try_from(weights.to_device(Device::Cpu))?;
+        let steps = Vec::<f64>::try_from(steps.to_device(Device::Cpu))?;
+        let mut out = ActorWeights::default();
+        for label in &batch.sources {
+            out.by_source.insert(label.clone(), (0.0, 0.0));
+        }
+        for (e, (&w, &st)) in weights.iter().zip(&steps).enumerate() {
+            let sums =
+                out.by_source.get_mut(&batch.sources[inp.source[e] as usize]).expect("every label listed");
+            sums.0 += st;
+            sums.1 += w;
         }
         Ok(out)
     }
@@ -586,6 +638,8 @@ pub struct Losses {
     pub critic: Tensor,
     pub actor: Tensor,
     pub imitation: Tensor,
+    /// (T, B, n), detached: the factor `k_i(s) B w mask` of each `log pi(a_data)` in `actor`.
+    pub actor_weights: Tensor,
     pub td_error_abs: f64,
     pub q_taken_mean: f64,
     pub target_mean: f64,
@@ -729,6 +783,14 @@ mod tests {
         // Imitation: every episode's messages, expert2's too.
         assert_eq!(v(&r.imitation), v(&a.imitation));
         assert_ne!(v(&r.imitation), v(&sub.imitation));
+
+        // The actor's weight: none on expert2's steps; its steps still counted in the full run.
+        let (w_all, w_only) = (all.actor_weights(&full).unwrap(), restricted.actor_weights(&full).unwrap());
+        assert_eq!(w_all.by_source["expert1"].0, ((5 + 6) * 3) as f64);
+        assert_eq!(w_all.by_source["expert2"].0, ((2 + 3) * 3) as f64);
+        assert!(w_all.by_source.values().all(|&(_, w)| w.is_finite() && w > 0.0), "{w_all:?}");
+        assert_eq!(w_only.by_source["expert2"], (0.0, 0.0));
+        assert_eq!(w_only.shares()["expert1"], (1.0, 1.0));
 
         let unknown = LearnerConfig { rl_sources: vec!["oracle".into()], ..only.clone() };
         let err = Trainer::new(&spec, &unknown, 3).unwrap().losses(&full).unwrap_err().to_string();
