@@ -35,7 +35,8 @@ pub struct Inputs {
     pub messages: Tensor,
     /// (T, B, n_sender): 1 where the dataset holds the sender's message (its n p-vectors).
     pub held: Tensor,
-    /// (T, B): PyMARL's mask, `filled` and not after a terminal step.
+    /// (T, B): PyMARL's mask, `filled` and not after a terminal step (and 0 on the episodes
+    /// `Inputs::rl_episodes` leaves out). `held` does not depend on that choice.
     pub mask: Tensor,
     /// (T, B, n): the mask per agent.
     pub agent_mask: Tensor,
@@ -56,6 +57,29 @@ impl Inputs {
         batch: &Batch,
         spec: &EnvSpec,
         skip_zero: bool,
+        device: Device,
+    ) -> Result<Inputs, LearnerError> {
+        Self::build(batch, spec, skip_zero, None, device)
+    }
+
+    /// As [`Inputs::new`], with the episodes where `rl[e]` is false taken out of the masks and
+    /// the rows (so out of the critic's and the actor's losses) and left in `held` (so in the
+    /// imitation loss): `learner.rl_sources`. `rl` has one entry per episode.
+    pub fn rl_episodes(
+        batch: &Batch,
+        spec: &EnvSpec,
+        skip_zero: bool,
+        rl: &[bool],
+        device: Device,
+    ) -> Result<Inputs, LearnerError> {
+        Self::build(batch, spec, skip_zero, Some(rl), device)
+    }
+
+    fn build(
+        batch: &Batch,
+        spec: &EnvSpec,
+        skip_zero: bool,
+        rl: Option<&[bool]>,
         device: Device,
     ) -> Result<Inputs, LearnerError> {
         let s = &batch.spec;
@@ -90,6 +114,9 @@ impl Inputs {
             check(f, x, b * t)?;
         }
         check("source", batch.source.len(), b)?;
+        if let Some(rl) = rl {
+            check("the episode selection", rl.len(), b)?;
+        }
         if b == 0 || t == 0 {
             return Err(LearnerError::Batch("an empty batch".into()));
         }
@@ -125,6 +152,14 @@ impl Inputs {
                 held.push(if skip_zero && !nonzero { 0.0 } else { mask[step] });
             }
         }
+        if let Some(rl) = rl {
+            // Time-major: entry i belongs to episode i % B.
+            for (i, m) in mask.iter_mut().enumerate() {
+                if !rl[i % b] {
+                    *m = 0.0;
+                }
+            }
+        }
         let row_steps: Vec<(usize, usize)> = (0..t)
             .flat_map(|tt| (0..b).map(move |e| (tt, e)))
             .filter(|&(tt, e)| mask[tt * b + e] > 0.5)
@@ -150,26 +185,6 @@ impl Inputs {
             mask_host: mask,
             source: batch.source.clone(),
         })
-    }
-
-    /// The same inputs with the episodes where `keep` is false taken out of the masks, the
-    /// rows and the host mask (so out of the critic's and the actor's losses), and left in
-    /// `held` (so in the imitation loss): `learner.rl_sources`.
-    pub fn only_rl_episodes(mut self, keep: &[bool]) -> Inputs {
-        let b = self.b as usize;
-        debug_assert_eq!(keep.len(), b);
-        for (i, m) in self.mask_host.iter_mut().enumerate() {
-            if !keep[i % b] {
-                *m = 0.0;
-            }
-        }
-        self.row_steps.retain(|&(_, e)| keep[e]);
-        let rows: Vec<i64> = self.row_steps.iter().map(|&(tt, e)| (tt * b + e) as i64).collect();
-        let device = self.mask.device();
-        self.rows = Tensor::from_slice(&rows).to_device(device);
-        self.mask = Tensor::from_slice(&self.mask_host).view([self.t, self.b]).to_device(device);
-        self.agent_mask = self.mask.unsqueeze(-1).expand_as(&self.agent_mask).contiguous();
-        self
     }
 
     /// The agents' id one-hots, (T, B, n, n).

@@ -187,7 +187,7 @@ pub fn run_learner(cfg: &Config, stop: &AtomicBool) -> Result<RunSummary> {
     let mut heads = lc.imitates().then(HeadCounts::default);
     let mut actor = ActorWeights::default();
     for _ in 0..HEAD_BATCHES {
-        let batch = batches.next_batch().context("asking for a batch for the head table")?;
+        let batch = batches.next_batch().context("asking for a batch for the end-of-run tables")?;
         if let Some(table) = heads.as_mut() {
             table.add(&trainer.head_assignment(&batch)?);
         }

@@ -297,10 +297,10 @@ impl Trainer {
 
     /// `batch` as tensors, its episodes outside `rl_sources` (if set) kept for imitation only.
     fn inputs(&self, batch: &Batch) -> Result<Inputs, LearnerError> {
-        let inp = Inputs::new(batch, &self.spec, self.cfg.skip_zero_messages, self.device)?;
+        let (spec, skip_zero, device) = (&self.spec, self.cfg.skip_zero_messages, self.device);
         let wanted = &self.cfg.rl_sources;
         if wanted.is_empty() {
-            return Ok(inp);
+            return Inputs::new(batch, spec, skip_zero, device);
         }
         if let Some(missing) = wanted.iter().find(|l| !batch.sources.contains(l)) {
             return Err(LearnerError::Config {
@@ -311,9 +311,9 @@ impl Trainer {
                 ),
             });
         }
-        let keep: Vec<bool> =
-            inp.source.iter().map(|&s| wanted.contains(&batch.sources[s as usize])).collect();
-        let inp = inp.only_rl_episodes(&keep);
+        let rl: Vec<bool> =
+            batch.source.iter().map(|&s| wanted.contains(&batch.sources[s as usize])).collect();
+        let inp = Inputs::rl_episodes(batch, spec, skip_zero, &rl, device)?;
         if inp.row_steps.is_empty() {
             return Err(LearnerError::Batch(format!(
                 "the batch holds no episode of learner.rl_sources ({}): give those sources weight in \
