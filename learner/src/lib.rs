@@ -39,7 +39,7 @@ use tch::Device;
 
 pub use config::{CommMethod, Fusion, LearnerConfig};
 pub use policy::Policy;
-pub use trainer::{ActorWeights, HeadCounts, StepStats, Trainer};
+pub use trainer::{ActorWeights, HeadCounts, SourceWeights, StepStats, Trainer};
 
 /// What can go wrong in the learner; messages name the key, field or file.
 #[derive(Debug, thiserror::Error)]

@@ -8,7 +8,10 @@
 //! - `heads.csv`: which head each source's messages go to (paper Table 5), over held-out
 //!   batches at the end, for the methods that imitate;
 //! - `actor_weights.csv`: per source, its share of the actor loss's agent-steps and of the
-//!   actor's weight on them (`k_i(s) B w`, see `ActorWeights`), over the same batches;
+//!   actor's weight on them (`k_i(s) B w`, see `ActorWeights`), the mean and deviation of its
+//!   steps' advantages, the share of its actions that are the critic's best and its effective
+//!   number of steps in the actor's loss (as a share of its steps) and the policy's mean
+//!   probability of its actions, over the same batches;
 //! - `checkpoint.ot`, every `checkpoint_every` steps and at the end; a restarted learner
 //!   resumes from it, and the rest of its curve is the one the uninterrupted run would have
 //!   drawn (batch k is a function of the seed and k, evaluation episodes of the version);
@@ -412,9 +415,18 @@ fn heads_csv(table: &HeadCounts) -> String {
 }
 
 fn actor_weights_csv(table: &ActorWeights) -> String {
-    let mut out = String::from("source,agent_steps,step_share,weight_share\n");
+    let mut out = String::from(
+        "source,agent_steps,step_share,weight_share,mean_advantage,advantage_sd,critic_best_share,\
+         effective_share,policy_prob\n",
+    );
     for (source, (steps, weight)) in table.shares() {
-        out.push_str(&format!("{source},{},{steps:.4},{weight:.4}\n", table.by_source[&source].0));
+        let x = &table.by_source[&source];
+        let (mean, sd) = x.advantage_stats();
+        let (best, effective, prob) = (x.critic_best_share(), x.effective_share(), x.mean_policy_prob());
+        out.push_str(&format!(
+            "{source},{},{steps:.4},{weight:.4},{mean:.5},{sd:.5},{best:.4},{effective:.4},{prob:.4}\n",
+            x.steps
+        ));
     }
     out
 }

@@ -101,27 +101,96 @@ impl HeadCounts {
 /// Per source label, its agent-steps in the actor's loss and the actor's weight on them: the sum
 /// of `k_i(s) B w` (the factor of `log pi(a_data)` in ICQ's actor loss). A source whose share of
 /// the weight is below its share of the steps has its actions imitated less than their number.
+/// Beside them, what sets `w`: the advantages `Q_i(a_data) - sum_a pi(a) Q_i(a)` of the source's
+/// steps, and how many of its actions are the critic's best one.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ActorWeights {
-    /// label -> (agent-steps, weight)
-    pub by_source: BTreeMap<String, (f64, f64)>,
+    pub by_source: BTreeMap<String, SourceWeights>,
+}
+
+/// One source's sums in [`ActorWeights`], over its agent-steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SourceWeights {
+    pub steps: f64,
+    /// The sums of `k_i(s) B w` and of its square.
+    pub weight: f64,
+    pub weight_sq: f64,
+    /// The sums of the advantage and of its square.
+    pub advantage: f64,
+    pub advantage_sq: f64,
+    /// The steps whose data action has the highest `Q_i` among the available ones.
+    pub critic_best: f64,
+    /// The sum of the policy's probability of the data action, `pi(a_data)`.
+    pub policy_prob: f64,
+}
+
+impl SourceWeights {
+    fn add(&mut self, o: &SourceWeights) {
+        self.steps += o.steps;
+        self.weight += o.weight;
+        self.weight_sq += o.weight_sq;
+        self.advantage += o.advantage;
+        self.advantage_sq += o.advantage_sq;
+        self.critic_best += o.critic_best;
+        self.policy_prob += o.policy_prob;
+    }
+
+    /// Mean and standard deviation of the advantage over the steps; 0 where there is none.
+    pub fn advantage_stats(&self) -> (f64, f64) {
+        if self.steps <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let mean = self.advantage / self.steps;
+        (mean, (self.advantage_sq / self.steps - mean * mean).max(0.0).sqrt())
+    }
+
+    /// The effective number of the source's steps in the actor's loss, `(sum w)^2 / sum w^2`, as
+    /// a share of its steps: 1 where every step has the same weight, 1/steps where one step has
+    /// it all; 0 where there is no weight.
+    pub fn effective_share(&self) -> f64 {
+        if self.weight_sq > 0.0 && self.steps > 0.0 {
+            self.weight * self.weight / self.weight_sq / self.steps
+        } else {
+            0.0
+        }
+    }
+
+    /// The share of the steps whose action is the critic's best; 0 where there is none.
+    pub fn critic_best_share(&self) -> f64 {
+        self.per_step(self.critic_best)
+    }
+
+    /// The mean of `pi(a_data)` over the steps; 0 where there is none.
+    pub fn mean_policy_prob(&self) -> f64 {
+        self.per_step(self.policy_prob)
+    }
+
+    fn per_step(&self, sum: f64) -> f64 {
+        if self.steps > 0.0 {
+            sum / self.steps
+        } else {
+            0.0
+        }
+    }
 }
 
 impl ActorWeights {
     /// Adds another batch's sums.
     pub fn add(&mut self, other: &ActorWeights) {
-        for (source, &(steps, weight)) in &other.by_source {
-            let mine = self.by_source.entry(source.clone()).or_default();
-            mine.0 += steps;
-            mine.1 += weight;
+        for (source, sums) in &other.by_source {
+            self.by_source.entry(source.clone()).or_default().add(sums);
         }
     }
 
     /// Per source, (share of the agent-steps, share of the weight); 0 where the total is 0.
     pub fn shares(&self) -> BTreeMap<String, (f64, f64)> {
-        let (steps, weight) = self.by_source.values().fold((0.0, 0.0), |a, x| (a.0 + x.0, a.1 + x.1));
+        let (steps, weight) =
+            self.by_source.values().fold((0.0, 0.0), |a, x| (a.0 + x.steps, a.1 + x.weight));
         let share = |x: f64, total: f64| if total > 0.0 { x / total } else { 0.0 };
-        self.by_source.iter().map(|(l, &(s, w))| (l.clone(), (share(s, steps), share(w, weight)))).collect()
+        self.by_source
+            .iter()
+            .map(|(l, x)| (l.clone(), (share(x.steps, steps), share(x.weight, weight))))
+            .collect()
     }
 }
 
@@ -401,7 +470,7 @@ impl Trainer {
         // Actor, from the same critic forward, detached.
         let pi = policy(&roll.logits, &inp.avail, self.cfg.epsilon);
         let logp = log_taken(&pi, &inp.actions, &inp.agent_mask);
-        let (coe, w) = tch::no_grad(|| {
+        let (coe, w, advantages, critic_best) = tch::no_grad(|| {
             let a = self.spec.n_actions as i64;
             let pi_rows = pi.detach().view([t * b, n, a]).index_select(0, rows);
             let baseline = (&pi_rows * &q.detach()).sum_dim_intlist(-1, false, Kind::Float);
@@ -409,11 +478,15 @@ impl Trainer {
             let grid = |x: &Tensor| {
                 Tensor::zeros([t * b, n], (Kind::Float, self.device)).index_copy(0, rows, x).view([t, b, n])
             };
-            let w = softmax_over_batch(&(grid(&adv) / self.cfg.beta), &inp.agent_mask, 1);
-            (grid(&k.detach()), w)
+            let advantages = grid(&adv) * &inp.agent_mask;
+            let w = softmax_over_batch(&(&advantages / self.cfg.beta), &inp.agent_mask, 1);
+            let avail_rows = inp.avail.view([t * b, n, a]).index_select(0, rows);
+            let best = q.detach().masked_fill(&avail_rows.lt(0.5), f64::NEG_INFINITY).argmax(-1, false);
+            let critic_best = grid(&best.eq_tensor(&actions).to_kind(Kind::Float)) * &inp.agent_mask;
+            (grid(&k.detach()), w, advantages, critic_best)
         });
         let actor_weights = coe * w * &inp.agent_mask;
-        let actor = -(&actor_weights * logp).sum(Kind::Float) / inp.agent_mask.sum(Kind::Float);
+        let actor = -(&actor_weights * &logp).sum(Kind::Float) / inp.agent_mask.sum(Kind::Float);
 
         let count = inp.row_steps.len() as f64;
         let losses = Losses {
@@ -424,6 +497,9 @@ impl Trainer {
             actor,
             imitation,
             actor_weights,
+            advantages,
+            critic_best,
+            taken_prob: logp.detach().exp() * &inp.agent_mask,
         };
         Ok((losses, roll.heads))
     }
@@ -509,22 +585,32 @@ impl Trainer {
     /// The actor's weight on each source's steps in `batch` (see [`ActorWeights`]).
     pub fn actor_weights(&self, batch: &Batch) -> Result<ActorWeights, LearnerError> {
         let inp = self.inputs(batch)?;
-        let (weights, steps) = tch::no_grad(|| -> Result<_, LearnerError> {
+        let per_episode = tch::no_grad(|| -> Result<_, LearnerError> {
             let l = self.compute(&inp)?.0;
-            let per_episode = |x: &Tensor| x.sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Double);
-            Ok((per_episode(&l.actor_weights), per_episode(&inp.agent_mask)))
+            let (w, adv) = (&l.actor_weights, &l.advantages);
+            let sums = [w, &w.square(), adv, &adv.square(), &l.critic_best, &l.taken_prob, &inp.agent_mask]
+                .map(|x| x.sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Double));
+            Ok(Tensor::stack(&sums, 1).to_device(Device::Cpu))
         })?;
-        let weights = Vec::<f64>::try_from(weights.to_device(Device::Cpu))?;
-        let steps = Vec::<f64>::try_from(steps.to_device(Device::Cpu))?;
+        let per_episode = Vec::<Vec<f64>>::try_from(per_episode)?;
         let mut out = ActorWeights::default();
         for label in &batch.sources {
-            out.by_source.insert(label.clone(), (0.0, 0.0));
+            out.by_source.insert(label.clone(), SourceWeights::default());
         }
-        for (e, (&w, &st)) in weights.iter().zip(&steps).enumerate() {
-            let sums =
-                out.by_source.get_mut(&batch.sources[inp.source[e] as usize]).expect("every label listed");
-            sums.0 += st;
-            sums.1 += w;
+        for (e, x) in per_episode.iter().enumerate() {
+            let sums = SourceWeights {
+                weight: x[0],
+                weight_sq: x[1],
+                advantage: x[2],
+                advantage_sq: x[3],
+                critic_best: x[4],
+                policy_prob: x[5],
+                steps: x[6],
+            };
+            out.by_source
+                .get_mut(&batch.sources[inp.source[e] as usize])
+                .expect("every label listed")
+                .add(&sums);
         }
         Ok(out)
     }
@@ -640,6 +726,12 @@ pub struct Losses {
     pub imitation: Tensor,
     /// (T, B, n), detached: the factor `k_i(s) B w mask` of each `log pi(a_data)` in `actor`.
     pub actor_weights: Tensor,
+    /// (T, B, n), detached, 0 on padded steps: the advantage `w` is the softmax of, and 1 where
+    /// the data action is the critic's best available one.
+    pub advantages: Tensor,
+    pub critic_best: Tensor,
+    /// (T, B, n), detached, 0 on padded steps: `pi(a_data)`.
+    pub taken_prob: Tensor,
     pub td_error_abs: f64,
     pub q_taken_mean: f64,
     pub target_mean: f64,
@@ -765,6 +857,34 @@ mod tests {
     }
 
     #[test]
+    fn advantage_statistics_by_hand() {
+        // Advantages 1, 2, 6 on three steps: mean 3, variance (4 + 1 + 9) / 3.
+        // Weights 0, 1, 1: two effective steps of three; weights 0, 0, 2 would be one.
+        let x = SourceWeights {
+            steps: 3.0,
+            weight: 2.0,
+            weight_sq: 2.0,
+            advantage: 9.0,
+            advantage_sq: 41.0,
+            critic_best: 2.0,
+            policy_prob: 1.5,
+        };
+        let (mean, sd) = x.advantage_stats();
+        assert_eq!(mean, 3.0);
+        assert!((sd - (14.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((x.critic_best_share() - 2.0 / 3.0).abs() < 1e-12);
+        assert!((x.effective_share() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(x.mean_policy_prob(), 0.5);
+        assert!((SourceWeights { weight_sq: 4.0, ..x }.effective_share() - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(SourceWeights::default().advantage_stats(), (0.0, 0.0));
+        let mut table = ActorWeights::default();
+        table.add(&ActorWeights { by_source: [("a".to_string(), x)].into() });
+        table.add(&ActorWeights { by_source: [("a".to_string(), x), ("b".to_string(), x)].into() });
+        assert_eq!(table.by_source["a"].advantage, 18.0);
+        assert_eq!(table.shares()["b"], (1.0 / 3.0, 1.0 / 3.0));
+    }
+
+    #[test]
     fn rl_sources_train_the_policy_on_their_episodes_and_imitate_every_message() {
         let spec = tiny();
         let full = synthetic::batch(&spec, &[5, 2, 6, 3], 4); // expert1, expert2, expert1, expert2
@@ -786,10 +906,17 @@ mod tests {
 
         // The actor's weight: none on expert2's steps; its steps still counted in the full run.
         let (w_all, w_only) = (all.actor_weights(&full).unwrap(), restricted.actor_weights(&full).unwrap());
-        assert_eq!(w_all.by_source["expert1"].0, ((5 + 6) * 3) as f64);
-        assert_eq!(w_all.by_source["expert2"].0, ((2 + 3) * 3) as f64);
-        assert!(w_all.by_source.values().all(|&(_, w)| w.is_finite() && w > 0.0), "{w_all:?}");
-        assert_eq!(w_only.by_source["expert2"], (0.0, 0.0));
+        assert_eq!(w_all.by_source["expert1"].steps, ((5 + 6) * 3) as f64);
+        assert_eq!(w_all.by_source["expert2"].steps, ((2 + 3) * 3) as f64);
+        assert!(w_all.by_source.values().all(|x| x.weight.is_finite() && x.weight > 0.0), "{w_all:?}");
+        assert_eq!(w_only.by_source["expert2"], SourceWeights::default());
+        for x in w_all.by_source.values() {
+            let (mean, sd) = x.advantage_stats();
+            assert!(mean.is_finite() && sd.is_finite() && sd >= 0.0, "{x:?}");
+            assert!((0.0..=x.steps).contains(&x.critic_best), "{x:?}");
+            assert!(x.effective_share() > 0.0 && x.effective_share() <= 1.0 + 1e-9, "{x:?}");
+            assert!(x.mean_policy_prob() > 0.0 && x.mean_policy_prob() < 1.0, "{x:?}");
+        }
         assert_eq!(w_only.shares()["expert1"], (1.0, 1.0));
 
         let unknown = LearnerConfig { rl_sources: vec!["oracle".into()], ..only.clone() };

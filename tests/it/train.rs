@@ -71,10 +71,21 @@ fn run_collects_trains_evaluates_and_prints_the_scores() {
     let heads = read(&run, "heads.csv");
     assert!(heads.starts_with("source,messages,head0,head1,head2") && heads.contains("expert2"), "{heads}");
     let weights = read(&run, "actor_weights.csv");
-    assert!(weights.starts_with("source,agent_steps,step_share,weight_share") && weights.contains("expert2"));
-    let share: f64 =
-        weights.lines().skip(1).map(|l| l.rsplit(',').next().unwrap().parse::<f64>().unwrap()).sum();
+    assert!(
+        weights.starts_with(
+            "source,agent_steps,step_share,weight_share,mean_advantage,advantage_sd,critic_best_share,\
+             effective_share,policy_prob\n"
+        ) && weights.contains("expert2"),
+        "{weights}"
+    );
+    let column = |i: usize| -> Vec<f64> {
+        weights.lines().skip(1).map(|l| l.split(',').nth(i).unwrap().parse::<f64>().unwrap()).collect()
+    };
+    let share: f64 = column(3).iter().sum();
     assert!((share - 1.0).abs() < 1e-3, "the weight shares sum to 1:\n{weights}");
+    assert!(column(4).iter().all(|x| x.is_finite()), "{weights}");
+    let shares = || column(6).into_iter().chain(column(7)).chain(column(8));
+    assert!(column(5).iter().all(|&x| x >= 0.0) && shares().all(|x| (0.0..=1.0).contains(&x)), "{weights}");
     let png = std::fs::read(run.out().join("learner").join("curve.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(run.out().join("learner").join("policy.bin").exists());
