@@ -101,8 +101,9 @@ impl HeadCounts {
 /// Per source label, its agent-steps in the actor's loss and the actor's weight on them: the sum
 /// of `k_i(s) B w` (the factor of `log pi(a_data)` in ICQ's actor loss). A source whose share of
 /// the weight is below its share of the steps has its actions imitated less than their number.
-/// Beside them, what sets `w`: the advantages `Q_i(a_data) - sum_a pi(a) Q_i(a)` of the source's
-/// steps, and how many of its actions are the critic's best one.
+/// Beside them, what sets and what shapes `w`: the advantages `Q_i(a_data) - sum_a pi(a) Q_i(a)`
+/// of the source's steps, how many of its actions are the critic's best one, how many steps its
+/// weight effectively sits on, and how likely the policy already is to take its actions.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ActorWeights {
     pub by_source: BTreeMap<String, SourceWeights>,
