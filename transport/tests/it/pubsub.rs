@@ -164,7 +164,9 @@ fn zenoh_two_machines_both_ways() {
 }
 
 /// iceoryx2 never takes SIGTERM/SIGINT away from the process (it would, had it installed its
-/// own handlers): the launcher stops children with SIGTERM.
+/// own handlers): the launcher stops children with SIGTERM. The disposition may be "ignore"
+/// rather than the default: a shell without job control starts a background command with
+/// SIGINT ignored, and the tests inherit that; what must not be there is a handler.
 #[test]
 fn iceoryx2_leaves_signal_dispositions_alone() {
     let (a, b) = pair(TransportKind::Iceoryx2);
@@ -179,7 +181,10 @@ fn iceoryx2_leaves_signal_dispositions_alone() {
             assert_eq!(libc::sigaction(signal, std::ptr::null(), &mut old), 0);
             old.sa_sigaction
         };
-        assert_eq!(handler, libc::SIG_DFL, "signal {signal} has a handler");
+        assert!(
+            handler == libc::SIG_DFL || handler == libc::SIG_IGN,
+            "signal {signal} has a handler ({handler:#x})"
+        );
     }
 }
 
