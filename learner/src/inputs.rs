@@ -187,6 +187,13 @@ impl Inputs {
         })
     }
 
+    /// Per-agent values of the real steps, (R, n) in the order of `rows`, on the (T, B, n) grid,
+    /// 0 on every other step.
+    pub fn grid(&self, x: &Tensor) -> Tensor {
+        let (t, b, n) = (self.t, self.b, x.size()[1]);
+        Tensor::zeros([t * b, n], (x.kind(), x.device())).index_copy(0, &self.rows, x).view([t, b, n])
+    }
+
     /// The agents' id one-hots, (T, B, n, n).
     pub fn ids(&self, n: i64) -> Tensor {
         Tensor::eye(n, (Kind::Float, self.obs.device())).expand([self.t, self.b, n, n], false)

@@ -471,20 +471,13 @@ impl Trainer {
         // Actor, from the same critic forward, detached.
         let pi = policy(&roll.logits, &inp.avail, self.cfg.epsilon);
         let logp = log_taken(&pi, &inp.actions, &inp.agent_mask);
-        let (coe, w, advantages, critic_best) = tch::no_grad(|| {
+        let (coe, w, advantages) = tch::no_grad(|| {
             let a = self.spec.n_actions as i64;
             let pi_rows = pi.detach().view([t * b, n, a]).index_select(0, rows);
             let baseline = (&pi_rows * &q.detach()).sum_dim_intlist(-1, false, Kind::Float);
-            let adv = q_taken.detach() - baseline;
-            let grid = |x: &Tensor| {
-                Tensor::zeros([t * b, n], (Kind::Float, self.device)).index_copy(0, rows, x).view([t, b, n])
-            };
-            let advantages = grid(&adv) * &inp.agent_mask;
+            let advantages = inp.grid(&(q_taken.detach() - baseline));
             let w = softmax_over_batch(&(&advantages / self.cfg.beta), &inp.agent_mask, 1);
-            let avail_rows = inp.avail.view([t * b, n, a]).index_select(0, rows);
-            let best = q.detach().masked_fill(&avail_rows.lt(0.5), f64::NEG_INFINITY).argmax(-1, false);
-            let critic_best = grid(&best.eq_tensor(&actions).to_kind(Kind::Float)) * &inp.agent_mask;
-            (grid(&k.detach()), w, advantages, critic_best)
+            (inp.grid(&k.detach()), w, advantages)
         });
         let actor_weights = coe * w * &inp.agent_mask;
         let actor = -(&actor_weights * &logp).sum(Kind::Float) / inp.agent_mask.sum(Kind::Float);
@@ -499,8 +492,8 @@ impl Trainer {
             imitation,
             actor_weights,
             advantages,
-            critic_best,
-            taken_prob: logp.detach().exp() * &inp.agent_mask,
+            q: q.detach(),
+            log_taken: logp.detach(),
         };
         Ok((losses, roll.heads))
     }
@@ -588,8 +581,14 @@ impl Trainer {
         let inp = self.inputs(batch)?;
         let per_episode = tch::no_grad(|| -> Result<_, LearnerError> {
             let l = self.compute(&inp)?.0;
+            let (t, b, n, a) = (inp.t, inp.b, self.nets.n, self.spec.n_actions as i64);
+            let avail = inp.avail.view([t * b, n, a]).index_select(0, &inp.rows);
+            let actions = inp.actions.view([t * b, n]).index_select(0, &inp.rows);
+            let best = l.q.masked_fill(&avail.lt(0.5), f64::NEG_INFINITY).argmax(-1, false);
+            let critic_best = inp.grid(&best.eq_tensor(&actions).to_kind(Kind::Float));
+            let taken_prob = l.log_taken.exp() * &inp.agent_mask;
             let (w, adv) = (&l.actor_weights, &l.advantages);
-            let sums = [w, &w.square(), adv, &adv.square(), &l.critic_best, &l.taken_prob, &inp.agent_mask]
+            let sums = [w, &w.square(), adv, &adv.square(), &critic_best, &taken_prob, &inp.agent_mask]
                 .map(|x| x.sum_dim_intlist([0i64, 2].as_slice(), false, Kind::Double));
             Ok(Tensor::stack(&sums, 1).to_device(Device::Cpu))
         })?;
@@ -727,12 +726,12 @@ pub struct Losses {
     pub imitation: Tensor,
     /// (T, B, n), detached: the factor `k_i(s) B w mask` of each `log pi(a_data)` in `actor`.
     pub actor_weights: Tensor,
-    /// (T, B, n), detached, 0 on padded steps: the advantage `w` is the softmax of, and 1 where
-    /// the data action is the critic's best available one.
+    /// (T, B, n), detached, 0 on padded steps: the advantage `w` is the softmax of.
     pub advantages: Tensor,
-    pub critic_best: Tensor,
-    /// (T, B, n), detached, 0 on padded steps: `pi(a_data)`.
-    pub taken_prob: Tensor,
+    /// (R, n, A), detached: the critic's `Q_i` of every action on the real steps (`Inputs::rows`).
+    pub q: Tensor,
+    /// (T, B, n), detached, 0 on padded steps: `log pi(a_data)`.
+    pub log_taken: Tensor,
     pub td_error_abs: f64,
     pub q_taken_mean: f64,
     pub target_mean: f64,
