@@ -1,5 +1,7 @@
 //! Training steps per second of MHCI + ICQ on Room-shaped batches (8 agents, T = 20, obs 21,
-//! state 32, 5 actions, comm_dim 3), at batch 16 and 32, one libtorch thread.
+//! state 32, 5 actions, comm_dim 3), at batch 16 and 32, one libtorch thread; and at batch 16
+//! with the critic stepped once per time step (`critic_updates = "time_step"`, 20 critic steps
+//! per training step).
 //!
 //! `cargo bench -p offcomm-learner --bench train_step` (after `source scripts/lib.sh &&
 //! ensure_all`). `OFFCOMM_BENCH_SECONDS` sets the measured time per case (default 10),
@@ -8,6 +10,7 @@
 
 use std::time::Instant;
 
+use offcomm_learner::config::CriticUpdates;
 use offcomm_learner::{synthetic, LearnerConfig, Trainer};
 
 fn main() -> anyhow::Result<()> {
@@ -16,8 +19,10 @@ fn main() -> anyhow::Result<()> {
     let device = std::env::var("OFFCOMM_BENCH_DEVICE").unwrap_or_else(|_| "cpu".into());
     let spec = synthetic::room_spec();
     println!("MHCI + ICQ training step, Room shape (n 8, T 20, obs 21, state 32, 5 actions, comm 3), device {device}");
-    for batch_size in [16usize, 32] {
-        let cfg = LearnerConfig { batch_size, device: device.clone(), ..Default::default() };
+    for (batch_size, critic_updates) in
+        [(16usize, CriticUpdates::Batch), (32, CriticUpdates::Batch), (16, CriticUpdates::TimeStep)]
+    {
+        let cfg = LearnerConfig { batch_size, critic_updates, device: device.clone(), ..Default::default() };
         let mut trainer = Trainer::new(&spec, &cfg, 0)?;
         assert_eq!(tch::get_num_threads(), 1);
         let batches: Vec<_> = (0..4).map(|i| synthetic::batch(&spec, &vec![20; batch_size], i)).collect();
@@ -35,7 +40,8 @@ fn main() -> anyhow::Result<()> {
         times.sort_by(f64::total_cmp);
         let (median, best) = (times[times.len() / 2], times[0]);
         println!(
-            "batch {batch_size:>2}: {:.1} steps/s mean, {:.1} median, {:.1} best ({:.2} ms/step median, {} steps)",
+            "batch {batch_size:>2}, critic per {:<9}: {:.1} steps/s mean, {:.1} median, {:.1} best ({:.2} ms/step median, {} steps)",
+            if critic_updates == CriticUpdates::Batch { "batch" } else { "time step" },
             1.0 / mean,
             1.0 / median,
             1.0 / best,

@@ -6,19 +6,23 @@
 //! 2. The imitation loss (Eq. 11) of the heads against the dataset's messages.
 //! 3. One forward of the critic and the mixer over the batch's real steps, and the target
 //!    networks' over the steps after them: the critic target `B w Qtot_target` with
-//!    `w = softmax_batch(Qtot_target / beta_q)`, then TD(lambda). The critic is stepped once per
-//!    batch over all its steps (the public code steps once per time step; the estimator is the
-//!    same and one step is much cheaper). There is no bootstrap past the data: the state after a
+//!    `w = softmax_batch(Qtot_target / beta_q)`, then TD(lambda). By default the critic is
+//!    stepped once per batch over all its steps (`critic_updates = "batch"`: the same gradient
+//!    direction, one step much cheaper); `"time_step"` steps it once per time step on that step's
+//!    rows, as the public code does, T critic steps per batch against the same targets, each
+//!    counting towards `target_interval`. There is no bootstrap past the data: the state after a
 //!    truncated episode's last transition has no dataset action to evaluate, so, as after a
 //!    terminal, its value is 0 (Room's limit ends the episode).
 //! 4. The actor loss `-sum(k_i(s) B w log pi(a_data) mask) / sum(mask)` with
 //!    `w = softmax_batch((Q_i(a_data) - sum_a pi(a) Q_i(a)) / beta)`, from the same critic
-//!    forward, detached: the actor sees the critic before this batch's update, and no forward
-//!    pass is computed twice.
-//! 5. One backward of the sum (the three losses reach disjoint parameters), gradient clipping and
-//!    RMSprop per group: actor (agent, fusion matrix, extra head; all of the communication for
-//!    `scratch`), communication (trunk, heads, classifier), critic (critic and mixer). Every
-//!    `target_interval` critic steps the critic and mixer are copied into their targets.
+//!    forward, detached: the actor sees the critic before this batch's update, and (stepped per
+//!    batch) no forward pass is computed twice.
+//! 5. One backward of the sum (the three losses reach disjoint parameters; with `"time_step"`
+//!    the critic's steps are taken apart, after it), gradient clipping and RMSprop per group:
+//!    actor (agent, fusion matrix, extra head; all of the communication for `scratch`),
+//!    communication (trunk, heads, classifier), critic (critic and mixer). Each time the critic
+//!    steps reach a multiple of `target_interval` the critic and mixer are copied into their
+//!    targets.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -29,7 +33,7 @@ use tch::{nn, Device, Kind, Tensor};
 use offcomm_wire::{Batch, EnvSpec};
 
 use crate::comm::Comm;
-use crate::config::{CommMethod, Fusion, LearnerConfig};
+use crate::config::{CommMethod, CriticUpdates, Fusion, LearnerConfig};
 use crate::critic::{self, Critic};
 use crate::inputs::Inputs;
 use crate::layers::Vb;
@@ -401,9 +405,19 @@ impl Trainer {
         for g in [&mut self.actor, &mut self.comm, &mut self.critic] {
             g.zero_grad();
         }
-        (&l.critic + &l.actor + &l.imitation).backward();
         let (alpha, eps, clip) = (self.cfg.rms_alpha, self.cfg.rms_eps, self.cfg.grad_clip);
-        let critic_grad_norm = self.critic.clip_and_step(alpha, eps, clip);
+        let critic_steps_before = self.critic_steps;
+        let critic_grad_norm = match self.cfg.critic_updates {
+            CriticUpdates::Batch => {
+                (&l.critic + &l.actor + &l.imitation).backward();
+                self.critic_steps += 1;
+                self.critic.clip_and_step(alpha, eps, clip)
+            }
+            CriticUpdates::TimeStep => {
+                (&l.actor + &l.imitation).backward();
+                self.critic_by_time_step(&inp, &l.critic_target)
+            }
+        };
         let actor_grad_norm = self.actor.clip_and_step(alpha, eps, clip);
         let comm_grad_norm = self.comm.clip_and_step(alpha, eps, clip);
         if self.cfg.fused() && self.cfg.fusion == Fusion::Pca {
@@ -416,8 +430,8 @@ impl Trainer {
             self.nets.comm.update_pca(&concat);
         }
         self.steps += 1;
-        self.critic_steps += 1;
-        let target_updated = self.critic_steps.is_multiple_of(self.cfg.target_interval);
+        let interval = self.cfg.target_interval;
+        let target_updated = self.critic_steps / interval > critic_steps_before / interval;
         if target_updated {
             self.update_targets();
         }
@@ -434,6 +448,44 @@ impl Trainer {
             target_mean: l.target_mean,
             target_updated,
         })
+    }
+
+    /// `CriticUpdates::TimeStep`: one critic step per time step of the batch, each on the loss
+    /// of that time step's real rows against the targets `y` (computed once, before the first
+    /// step, as the public code does). The mean of the steps' gradient norms.
+    fn critic_by_time_step(&mut self, inp: &Inputs, y: &Tensor) -> f64 {
+        let (state, obs, actions) = self.critic_rows(inp);
+        let mut by_step: BTreeMap<usize, Vec<i64>> = BTreeMap::new();
+        for (row, &(tt, _)) in inp.row_steps.iter().enumerate() {
+            by_step.entry(tt).or_default().push(row as i64);
+        }
+        let (alpha, eps, clip) = (self.cfg.rms_alpha, self.cfg.rms_eps, self.cfg.grad_clip);
+        let mut norms = 0.0;
+        for rows in by_step.values() {
+            let idx = Tensor::from_slice(rows).to_device(self.device);
+            let (_, _, _, q_tot) = self.online.forward(
+                &state.index_select(0, &idx),
+                &obs.index_select(0, &idx),
+                &actions.index_select(0, &idx),
+            );
+            let loss = (q_tot - y.index_select(0, &idx)).square().mean(Kind::Float);
+            self.critic.zero_grad();
+            loss.backward();
+            norms += self.critic.clip_and_step(alpha, eps, clip);
+            self.critic_steps += 1;
+        }
+        norms / by_step.len() as f64
+    }
+
+    /// The critic's inputs on the batch's real steps (`Inputs::rows`): state, observations and
+    /// actions.
+    fn critic_rows(&self, inp: &Inputs) -> (Tensor, Tensor, Tensor) {
+        let (t, b, n) = (inp.t, inp.b, self.nets.n);
+        let (s_dim, o_dim) = (self.spec.state_dim as i64, self.spec.obs_dim as i64);
+        let state = inp.state.view([(t + 1) * b, s_dim]).index_select(0, &inp.rows);
+        let obs = inp.obs.view([(t + 1) * b, n, o_dim]).index_select(0, &inp.rows);
+        let actions = inp.actions.view([t * b, n]).index_select(0, &inp.rows);
+        (state, obs, actions)
     }
 
     /// The three losses of a batch (with their graphs) and the heads' messages.
@@ -460,10 +512,13 @@ impl Trainer {
         let flat_state = inp.state.view([(t + 1) * b, s_dim]);
         let flat_obs = inp.obs.view([(t + 1) * b, n, o_dim]);
         let flat_actions = inp.actions.view([t * b, n]);
-        let state = flat_state.index_select(0, rows);
-        let obs = flat_obs.index_select(0, rows);
-        let actions = flat_actions.index_select(0, rows);
-        let (q, k, q_taken, q_tot) = self.online.forward(&state, &obs, &actions);
+        let (state, obs, actions) = self.critic_rows(inp);
+        // Stepped per time step, the critic is run again on each step's rows (its loss here is
+        // only logged): no graph for this forward.
+        let (q, k, q_taken, q_tot) = match self.cfg.critic_updates {
+            CriticUpdates::Batch => self.online.forward(&state, &obs, &actions),
+            CriticUpdates::TimeStep => tch::no_grad(|| self.online.forward(&state, &obs, &actions)),
+        };
         let y = tch::no_grad(|| self.targets(inp, &flat_state, &flat_obs, &flat_actions));
         let td = &q_tot - &y;
         let critic = td.square().mean(Kind::Float);
@@ -494,6 +549,7 @@ impl Trainer {
             advantages,
             q: q.detach(),
             log_taken: logp.detach(),
+            critic_target: y,
         };
         Ok((losses, roll.heads))
     }
@@ -732,6 +788,8 @@ pub struct Losses {
     pub q: Tensor,
     /// (T, B, n), detached, 0 on padded steps: `log pi(a_data)`.
     pub log_taken: Tensor,
+    /// (R), no graph: the critic's TD(lambda) targets on the real steps.
+    pub critic_target: Tensor,
     pub td_error_abs: f64,
     pub q_taken_mean: f64,
     pub target_mean: f64,
@@ -935,6 +993,34 @@ mod tests {
         };
         assert_eq!(run(5), run(5));
         assert_ne!(run(5), run(6));
+    }
+
+    #[test]
+    fn the_critic_stepped_per_time_step_takes_one_step_per_time_step() {
+        let spec = tiny();
+        let batch = synthetic::batch(&spec, &[5, 2, 6, 3], 4); // 6 time steps
+        let per_batch = LearnerConfig { target_interval: 4, ..small(CommMethod::Mhci, Fusion::Learned) };
+        let per_step = LearnerConfig { critic_updates: CriticUpdates::TimeStep, ..per_batch.clone() };
+        let (mut a, mut b) =
+            (Trainer::new(&spec, &per_batch, 3).unwrap(), Trainer::new(&spec, &per_step, 3).unwrap());
+        let (sa, sb) = (a.step(&batch).unwrap(), b.step(&batch).unwrap());
+        assert_eq!((a.critic_steps, b.critic_steps), (1, 6));
+        assert!(!sa.target_updated && sb.target_updated);
+        // The same logged losses (from the critic before the update) and the same policy: the
+        // actor sees the critic before this batch's update either way.
+        assert_eq!((sa.critic_loss, sa.actor_loss), (sb.critic_loss, sb.actor_loss));
+        let next = synthetic::batch(&spec, &[4, 6], 9);
+        let (la, lb) = (a.losses(&next).unwrap(), b.losses(&next).unwrap());
+        assert!(la.log_taken.equal(&lb.log_taken));
+        assert_eq!(la.imitation.double_value(&[]), lb.imitation.double_value(&[]));
+        // The critic moved differently: six steps of one time step each against one of all.
+        assert_ne!(la.critic.double_value(&[]), lb.critic.double_value(&[]));
+        assert!(lb.critic.double_value(&[]).is_finite());
+        // The next batch: 6 more critic steps (12), past the second multiple of 4 (8).
+        assert!(b.step(&next).unwrap().target_updated);
+        assert_eq!(b.critic_steps, 12);
+        // Per batch, the second step (critic step 2) copies nothing.
+        assert!(!a.step(&next).unwrap().target_updated);
     }
 
     #[test]

@@ -92,6 +92,19 @@ pub enum Fusion {
     Hidden,
 }
 
+/// How often ICQ's critic and mixer are stepped per batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticUpdates {
+    /// One RMSprop step on the loss over all of the batch's real steps.
+    #[default]
+    Batch,
+    /// One RMSprop step per time step of the batch, on that time step's rows, as the public ICQ
+    /// code does: a batch of T time steps moves the critic T times and counts T critic steps
+    /// towards `target_interval`.
+    TimeStep,
+}
+
 /// Hyperparameters of MHCI, its baselines and ICQ.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -149,6 +162,9 @@ pub struct LearnerConfig {
     pub td_lambda: f64,
     /// Critic steps between copies of the critic and mixer into their target networks.
     pub target_interval: u64,
+    /// `batch` (one critic step per batch) or `time_step` (one per time step, the public ICQ
+    /// code's schedule).
+    pub critic_updates: CriticUpdates,
     /// Epsilon floor of the policy in training: `pi = (1 - eps) softmax + eps / available`.
     pub epsilon: f64,
     /// libtorch threads of the process.
@@ -205,6 +221,7 @@ impl Default for LearnerConfig {
             gamma: 0.99,
             td_lambda: 0.75,
             target_interval: 600,
+            critic_updates: CriticUpdates::Batch,
             epsilon: 0.01,
             threads: 1,
             device: "cpu".into(),
@@ -395,6 +412,11 @@ mod tests {
             SourceWeights::Fixed(vec![("expert1".into(), 1.0), ("expert2".into(), 2.5)])
         );
         assert_eq!(LearnerConfig::default().sources.to_wire().unwrap(), SourceWeights::Proportional);
+        let c: LearnerConfig = toml::from_str("critic_updates = \"time_step\"").unwrap();
+        assert_eq!(c.critic_updates, CriticUpdates::TimeStep);
+        assert_eq!(LearnerConfig::default().critic_updates, CriticUpdates::Batch);
+        let e = toml::from_str::<LearnerConfig>("critic_updates = \"episode\"").unwrap_err().to_string();
+        assert!(e.contains("episode") && e.contains("time_step"), "{e}");
     }
 
     #[test]

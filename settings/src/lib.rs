@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub mod learner;
 pub mod topics;
 
-pub use learner::{BatchSources, CommMethod, EvalConfig, Fusion, LearnerConfig};
+pub use learner::{BatchSources, CommMethod, CriticUpdates, EvalConfig, Fusion, LearnerConfig};
 
 pub use offcomm_envs::EnvConfig;
 pub use offcomm_transport::{TransportConfig, TransportKind};
