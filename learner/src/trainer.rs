@@ -454,7 +454,7 @@ impl Trainer {
     /// of that time step's real rows against the targets `y` (computed once, before the first
     /// step, as the public code does). The mean of the steps' gradient norms.
     fn critic_by_time_step(&mut self, inp: &Inputs, y: &Tensor) -> f64 {
-        let (state, obs, actions) = self.critic_rows(inp);
+        let (state, obs, actions) = self.critic_grid(inp);
         let mut by_step: BTreeMap<usize, Vec<i64>> = BTreeMap::new();
         for (row, &(tt, _)) in inp.row_steps.iter().enumerate() {
             by_step.entry(tt).or_default().push(row as i64);
@@ -462,13 +462,15 @@ impl Trainer {
         let (alpha, eps, clip) = (self.cfg.rms_alpha, self.cfg.rms_eps, self.cfg.grad_clip);
         let mut norms = 0.0;
         for rows in by_step.values() {
-            let idx = Tensor::from_slice(rows).to_device(self.device);
+            // Positions in `inp.rows` (and `y`), and the grid cells they stand for.
+            let pos = Tensor::from_slice(rows).to_device(self.device);
+            let cells = inp.rows.index_select(0, &pos);
             let (_, _, _, q_tot) = self.online.forward(
-                &state.index_select(0, &idx),
-                &obs.index_select(0, &idx),
-                &actions.index_select(0, &idx),
+                &state.index_select(0, &cells),
+                &obs.index_select(0, &cells),
+                &actions.index_select(0, &cells),
             );
-            let loss = (q_tot - y.index_select(0, &idx)).square().mean(Kind::Float);
+            let loss = (q_tot - y.index_select(0, &pos)).square().mean(Kind::Float);
             self.critic.zero_grad();
             loss.backward();
             norms += self.critic.clip_and_step(alpha, eps, clip);
@@ -477,15 +479,16 @@ impl Trainer {
         norms / by_step.len() as f64
     }
 
-    /// The critic's inputs on the batch's real steps (`Inputs::rows`): state, observations and
-    /// actions.
-    fn critic_rows(&self, inp: &Inputs) -> (Tensor, Tensor, Tensor) {
+    /// The critic's inputs as flat views of the batch's grid, one row per (step, episode) cell
+    /// (`Inputs::rows` indexes them): state and observations ((T + 1) B rows), actions (T B).
+    fn critic_grid(&self, inp: &Inputs) -> (Tensor, Tensor, Tensor) {
         let (t, b, n) = (inp.t, inp.b, self.nets.n);
         let (s_dim, o_dim) = (self.spec.state_dim as i64, self.spec.obs_dim as i64);
-        let state = inp.state.view([(t + 1) * b, s_dim]).index_select(0, &inp.rows);
-        let obs = inp.obs.view([(t + 1) * b, n, o_dim]).index_select(0, &inp.rows);
-        let actions = inp.actions.view([t * b, n]).index_select(0, &inp.rows);
-        (state, obs, actions)
+        (
+            inp.state.view([(t + 1) * b, s_dim]),
+            inp.obs.view([(t + 1) * b, n, o_dim]),
+            inp.actions.view([t * b, n]),
+        )
     }
 
     /// The three losses of a batch (with their graphs) and the heads' messages.
@@ -507,12 +510,10 @@ impl Trainer {
         };
 
         // Critic over the real steps.
-        let s_dim = self.spec.state_dim as i64;
-        let o_dim = self.spec.obs_dim as i64;
-        let flat_state = inp.state.view([(t + 1) * b, s_dim]);
-        let flat_obs = inp.obs.view([(t + 1) * b, n, o_dim]);
-        let flat_actions = inp.actions.view([t * b, n]);
-        let (state, obs, actions) = self.critic_rows(inp);
+        let (flat_state, flat_obs, flat_actions) = self.critic_grid(inp);
+        let state = flat_state.index_select(0, rows);
+        let obs = flat_obs.index_select(0, rows);
+        let actions = flat_actions.index_select(0, rows);
         // Stepped per time step, the critic is run again on each step's rows (its loss here is
         // only logged): no graph for this forward.
         let (q, k, q_taken, q_tot) = match self.cfg.critic_updates {
