@@ -49,8 +49,9 @@ pub struct EpisodeScore {
 }
 
 /// Runs one episode of `policy` from `seed`. Messages reach their receivers as the environment
-/// delivers them (a communication range zeroes some), whatever their width.
-pub fn play(env: &mut dyn Env, policy: &mut Policy, seed: u64) -> Result<EpisodeScore> {
+/// delivers them (a communication range zeroes some), whatever their width; `mute` delivers
+/// none (every received message zero).
+pub fn play(env: &mut dyn Env, policy: &mut Policy, seed: u64, mute: bool) -> Result<EpisodeScore> {
     let spec = env.spec();
     let n = spec.n_agents as usize;
     let (p, w) = (spec.comm_dim as usize, policy.message_width());
@@ -68,12 +69,8 @@ pub fn play(env: &mut dyn Env, policy: &mut Policy, seed: u64) -> Result<Episode
         let mut messages = policy.communicate(&obs)?;
         if p > 0 {
             env.deliver(&ones, &mut mask);
-            for (pair, m) in messages.chunks_mut(w).enumerate() {
-                if mask[pair * p] == 0.0 {
-                    m.fill(0.0);
-                }
-            }
         }
+        withhold(&mut messages, w, &mask, p, mute);
         let actions = policy.act_on(&obs, &messages, &avail)?;
         let out = env.step(&actions);
         ret += out.reward as f64;
@@ -84,16 +81,33 @@ pub fn play(env: &mut dyn Env, policy: &mut Policy, seed: u64) -> Result<Episode
     bail!("the environment did not end its episode within its limit of {} steps", spec.episode_limit)
 }
 
-/// Evaluation episodes `ks` of `policy`: (episodes, mean return, successes if known).
+/// Zeroes the messages (`w` floats per sender-receiver pair) that do not arrive: those the
+/// environment did not deliver (`mask`, `p` floats per pair, 0 = dropped; nothing is dropped
+/// when `p` is 0), or every one if `mute`.
+fn withhold(messages: &mut [f32], w: usize, mask: &[f32], p: usize, mute: bool) {
+    if mute {
+        messages.fill(0.0);
+    } else if p > 0 {
+        for (pair, m) in messages.chunks_mut(w).enumerate() {
+            if mask[pair * p] == 0.0 {
+                m.fill(0.0);
+            }
+        }
+    }
+}
+
+/// Evaluation episodes `ks` of `policy` (messages muted if `mute`, see [`play`]):
+/// (episodes, mean return, successes if known).
 pub fn evaluate(
     env: &mut dyn Env,
     policy: &mut Policy,
     base_seed: u64,
     ks: impl Iterator<Item = u64>,
+    mute: bool,
 ) -> Result<(u32, f64, Option<u32>)> {
     let (mut count, mut total, mut wins) = (0u32, 0.0, Some(0u32));
     for k in ks {
-        let s = play(env, policy, eval_seed(base_seed, k))?;
+        let s = play(env, policy, eval_seed(base_seed, k), mute)?;
         count += 1;
         total += s.ret;
         wins = match (wins, s.success) {
@@ -146,7 +160,8 @@ pub fn run_evaluator(cfg: &Config, id: u32, stop: &AtomicBool) -> Result<u64> {
             policy_from(&w, &spec, 0).context("building the policy from the learner's weights")?;
         policy.set_greedy(cfg.eval.greedy);
         let ks = (id as u64..cfg.eval.episodes).step_by(count);
-        let (episodes, mean_return, successes) = evaluate(env.as_mut(), &mut policy, cfg.eval.seed, ks)?;
+        let (episodes, mean_return, successes) =
+            evaluate(env.as_mut(), &mut policy, cfg.eval.seed, ks, cfg.eval.mute)?;
         let r = EvalResult { actor_id: id, weights_version: w.version, episodes, mean_return, successes };
         // The learner may have gone (the run ended): a result nobody reads is not an error.
         let _ = results.wait_for_subscriber(Duration::from_secs(5))?;
@@ -197,5 +212,31 @@ impl Source for LearnedSource {
     fn act(&mut self, obs: &[f32], received: &[f32], avail: &[u8], actions: &mut [u16]) {
         let a = self.policy.act_on(obs, received, avail).expect("the policy's shapes match the environment");
         actions.copy_from_slice(&a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn undelivered_messages_are_withheld_and_mute_withholds_every_one() {
+        // Two pairs, messages 2 floats wide (the hidden fusion's width), delivery 3 per pair.
+        let sent = [1.0, 2.0, 3.0, 4.0];
+        let mask = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0];
+        let mut m = sent;
+        withhold(&mut m, 2, &mask, 3, false);
+        assert_eq!(m, [1.0, 2.0, 0.0, 0.0], "the second pair was not delivered");
+        let mut m = sent;
+        withhold(&mut m, 2, &[1.0; 6], 3, false);
+        assert_eq!(m, sent, "everything delivered");
+        let mut m = sent;
+        withhold(&mut m, 2, &[], 0, false);
+        assert_eq!(m, sent, "an environment without a delivery mask drops nothing");
+        for (mask, p) in [(&[1.0; 6][..], 3), (&[][..], 0)] {
+            let mut m = sent;
+            withhold(&mut m, 2, mask, p, true);
+            assert_eq!(m, [0.0; 4], "muted");
+        }
     }
 }

@@ -328,16 +328,22 @@ pub fn eval(cfg: &Config, policy: Option<&std::path::Path>) -> Result<i32> {
     let spec = env.spec();
     let mut p = offcomm_actors::learned::policy_from(&weights, &spec, 0)?;
     p.set_greedy(cfg.eval.greedy);
-    let (n, mean, wins) =
-        offcomm_actors::learned::evaluate(env.as_mut(), &mut p, cfg.eval.seed, 0..cfg.eval.episodes)?;
+    let (n, mean, wins) = offcomm_actors::learned::evaluate(
+        env.as_mut(),
+        &mut p,
+        cfg.eval.seed,
+        0..cfg.eval.episodes,
+        cfg.eval.mute,
+    )?;
     let success =
         wins.map_or(String::new(), |w| format!(", success {:.1}% ({w}/{n})", 100.0 * w as f64 / n as f64));
     println!(
-        "{}: weights of step {} on {} ({n} held-out episodes{}): mean return {mean:.3}{success}",
+        "{}: weights of step {} on {} ({n} held-out episodes{}{}): mean return {mean:.3}{success}",
         path.display(),
         weights.version,
         spec.name,
-        if cfg.eval.greedy { ", greedy" } else { "" }
+        if cfg.eval.greedy { ", greedy" } else { "" },
+        if cfg.eval.mute { ", messages muted" } else { "" }
     );
     Ok(0)
 }

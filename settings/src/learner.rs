@@ -365,11 +365,14 @@ pub struct EvalConfig {
     pub seed: u64,
     /// Greedy actions instead of sampling from the policy (ICQ evaluates by sampling).
     pub greedy: bool,
+    /// Deliver no messages: every received message is zeroed, so the score says how much of
+    /// the policy's return its communication earns (a diagnostic; training is unchanged).
+    pub mute: bool,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        EvalConfig { actors: 1, episodes: 32, seed: 0, greedy: false }
+        EvalConfig { actors: 1, episodes: 32, seed: 0, greedy: false, mute: false }
     }
 }
 

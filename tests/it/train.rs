@@ -1,7 +1,7 @@
 //! The learner in the pipeline: `offcomm run` collects, trains with evaluation actors and
 //! prints the scores; a learner killed mid-run is restarted, resumes from its checkpoint and
 //! draws the same curve as an uninterrupted run; the trained policy collects a `medium`
-//! dataset and `offcomm eval` scores it.
+//! dataset and `offcomm eval` scores it, with its messages and without.
 
 use std::time::Duration;
 
@@ -111,6 +111,11 @@ fn run_collects_trains_evaluates_and_prints_the_scores() {
     assert_success(&out);
     let line = String::from_utf8_lossy(&out.stdout);
     assert!(line.contains("weights of step 40") && line.contains("6 held-out episodes"), "{line}");
+    let muted = [&args[..4], &["--policy", policy.to_str().unwrap(), "--set", "eval.mute=true"]].concat();
+    let out = medium.run("eval", &muted, LIMIT);
+    assert_success(&out);
+    let line = String::from_utf8_lossy(&out.stdout);
+    assert!(line.contains("6 held-out episodes, messages muted"), "{line}");
     assert_no_leftovers(medium.dir.path());
 }
 
