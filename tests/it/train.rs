@@ -107,14 +107,16 @@ fn run_collects_trains_evaluates_and_prints_the_scores() {
     assert_success(&out);
     let info = String::from_utf8_lossy(&out.stdout);
     assert!(info.contains("medium") && info.contains("12"), "{info}");
-    let out = medium.run("eval", &[&args[..4], &["--policy", policy.to_str().unwrap()]].concat(), LIMIT);
-    assert_success(&out);
-    let line = String::from_utf8_lossy(&out.stdout);
+    // `offcomm eval` on the trained policy, with `extra` arguments: its line.
+    let eval = |extra: &[&str]| {
+        let out =
+            medium.run("eval", &[&args[..4], &["--policy", policy.to_str().unwrap()], extra].concat(), LIMIT);
+        assert_success(&out);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let line = eval(&[]);
     assert!(line.contains("weights of step 40") && line.contains("6 held-out episodes"), "{line}");
-    let muted = [&args[..4], &["--policy", policy.to_str().unwrap(), "--set", "eval.mute=true"]].concat();
-    let out = medium.run("eval", &muted, LIMIT);
-    assert_success(&out);
-    let line = String::from_utf8_lossy(&out.stdout);
+    let line = eval(&["--set", "eval.mute=true"]);
     assert!(line.contains("6 held-out episodes, messages muted"), "{line}");
     assert_no_leftovers(medium.dir.path());
 }
