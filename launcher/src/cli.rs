@@ -92,7 +92,8 @@ pub enum Command {
         /// never silently reused.
         #[arg(long = "prepare-set", value_name = "KEY=VALUE")]
         prepare_sets: Vec<String>,
-        /// Only these seeds of the sweep's, e.g. --seeds 1 or --seeds 1,2.
+        /// These seeds instead of the sweep file's, e.g. --seeds 1 for a quick look, or --seeds
+        /// 4,5 to add two seeds to a finished sweep (into the same folder; nothing is redone).
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<u64>>,
         /// Only these datasets of the sweep's, by name, e.g. --datasets MMM-medium-random; a

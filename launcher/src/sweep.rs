@@ -35,7 +35,8 @@
 //! from its checkpoint the next time. `offcomm report <out>` makes the tables.
 //!
 //! `--seeds` and `--datasets` run part of a sweep into the same folder (the rest can follow
-//! later, nothing is redone); with `--datasets`, a prepare entry runs only if one of the kept
+//! later, nothing is redone; `--seeds` may also name seeds the file does not list, to add
+//! seeds to a finished sweep); with `--datasets`, a prepare entry runs only if one of the kept
 //! datasets collects with the policy it trains (`collect.policy` is its `learner/policy.bin`).
 //!
 //! A prepare run is shared by every sweep whose datasets collect with its policy (it trains in
@@ -255,6 +256,22 @@ struct Running {
     started: Instant,
 }
 
+/// `--seeds`: these seeds instead of the sweep file's, each once, in the order given (seeds the
+/// file does not list add runs to the same folder: `--seeds 4,5` after a sweep of 1, 2, 3).
+fn pick_seeds(these: &[u64]) -> Result<Vec<u64>> {
+    let mut seeds = Vec::new();
+    for &x in these {
+        if seeds.contains(&x) {
+            bail!("--seeds names seed {x} twice");
+        }
+        seeds.push(x);
+    }
+    if seeds.is_empty() {
+        bail!("--seeds names no seed");
+    }
+    Ok(seeds)
+}
+
 /// Runs the sweep; returns the exit code (0 done, 130 interrupted).
 pub fn run(
     path: &Path,
@@ -266,11 +283,8 @@ pub fn run(
 ) -> Result<i32> {
     let stop = signals::install();
     let (mut s, out) = load(path, out)?;
-    if let Some(only) = seeds {
-        s.seeds.retain(|x| only.contains(x));
-        if s.seeds.is_empty() {
-            bail!("none of the seeds {only:?} is in the sweep");
-        }
+    if let Some(these) = seeds {
+        s.seeds = pick_seeds(these)?;
     }
     if let Some(only) = datasets {
         only_datasets(&mut s, only, extra, prepare_extra)?;
@@ -508,6 +522,14 @@ pub fn last_eval(run: &Path) -> Option<(u64, f64)> {
 mod tests {
     use super::*;
     use offcomm_settings::Config;
+
+    #[test]
+    fn seeds_replace_the_files_once_each_in_order() {
+        assert_eq!(pick_seeds(&[4, 5]).unwrap(), vec![4, 5]);
+        assert_eq!(pick_seeds(&[3, 1]).unwrap(), vec![3, 1]);
+        assert!(pick_seeds(&[2, 2]).unwrap_err().to_string().contains("seed 2 twice"));
+        assert!(pick_seeds(&[]).is_err());
+    }
 
     #[test]
     fn a_prepared_policy_is_reused_only_with_the_settings_it_was_made_with() {
