@@ -362,14 +362,48 @@ pub fn serve_batches(
     service: &mut BatchService,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
-    let mut server = transport.server(topics::BATCHES, topics::BATCH_MAX_LEN)?;
+    serve_requests(transport, topics::BATCHES, topics::BATCH_MAX_LEN, "batch", stop, &mut |req| {
+        service.answer(req)
+    });
+    Ok(())
+}
+
+/// Answers requests on `topic` with `answer` until `stop`. Its own failures never end it: a
+/// server port that cannot be opened (say, the port of a server killed a moment ago is not
+/// cleaned up yet) is tried again, and a request that cannot be answered is logged and the
+/// next one served, so that the service is never gone while the process stores on.
+pub(crate) fn serve_requests(
+    transport: &Transport,
+    topic: &str,
+    max_len: usize,
+    what: &str,
+    stop: &AtomicBool,
+    answer: &mut dyn FnMut(&[u8]) -> Vec<u8>,
+) {
+    let mut failed_opens = 0u32;
     while !stop.load(Ordering::SeqCst) {
-        if let Err(e) = server.serve(WAIT, &mut |req| service.answer(req)) {
-            eprintln!("dataset server: batch service: {e}");
-            std::thread::sleep(WAIT);
+        let mut server = match transport.server(topic, max_len) {
+            Ok(server) => server,
+            Err(e) => {
+                failed_opens += 1;
+                // the first failure and then every 50th (about 5 s apart), not a line per try
+                if failed_opens % 50 == 1 {
+                    eprintln!("dataset server: {what} service: cannot open it yet ({e}); trying again");
+                }
+                std::thread::sleep(WAIT);
+                continue;
+            }
+        };
+        if failed_opens > 0 {
+            eprintln!("dataset server: {what} service: open after {failed_opens} failed tries");
+        }
+        while !stop.load(Ordering::SeqCst) {
+            if let Err(e) = server.serve(WAIT, answer) {
+                eprintln!("dataset server: {what} service: {e}");
+                std::thread::sleep(WAIT);
+            }
         }
     }
-    Ok(())
 }
 
 /// Why the client has no batch for the learner.

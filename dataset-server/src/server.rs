@@ -21,7 +21,7 @@ use offcomm_wire::{
     Ack, AckStatus, Acks, Control, EnvSpec, Episode, Message, ServerStatus, SourceCount, WireError,
 };
 
-use crate::batches::{serve_batches, BatchService, BatchStats, Served};
+use crate::batches::{serve_batches, serve_requests, BatchService, BatchStats, Served};
 use crate::store::{Appended, Dataset, Store, StoreOptions};
 
 /// Most episodes that share one sync.
@@ -255,7 +255,7 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
 /// loop refreshes) and batches.
 struct Services {
     done: Arc<AtomicBool>,
-    status: std::thread::JoinHandle<Result<()>>,
+    status: std::thread::JoinHandle<()>,
     batches: std::thread::JoinHandle<Result<()>>,
     stats: Arc<Mutex<BatchStats>>,
 }
@@ -288,10 +288,13 @@ impl Services {
     /// Stops and joins both threads; returns what the batch service served.
     fn finish(self) -> Result<BatchStats> {
         self.done.store(true, Ordering::SeqCst);
-        let _ = self.status.join();
+        let status = self.status.join();
         match self.batches.join() {
             Ok(r) => r.context("serving batches")?,
             Err(_) => anyhow::bail!("the batch thread panicked"),
+        }
+        if status.is_err() {
+            anyhow::bail!("the status thread panicked");
         }
         let stats = self.stats.lock().unwrap().clone();
         Ok(stats)
@@ -358,14 +361,10 @@ fn serve_status(
     snapshot: &Mutex<ServerStatus>,
     batch_stats: &Mutex<BatchStats>,
     done: &AtomicBool,
-) -> Result<()> {
-    let mut server = transport.server(topics::STATUS, 1 << 20)?;
-    while !done.load(Ordering::SeqCst) {
-        server.serve(WAIT, &mut |_req| {
-            let mut status = snapshot.lock().unwrap().clone();
-            add_batch_stats(&mut status, &batch_stats.lock().unwrap());
-            status.encode()
-        })?;
-    }
-    Ok(())
+) {
+    serve_requests(transport, topics::STATUS, 1 << 20, "status", done, &mut |_req| {
+        let mut status = snapshot.lock().unwrap().clone();
+        add_batch_stats(&mut status, &batch_stats.lock().unwrap());
+        status.encode()
+    });
 }

@@ -296,3 +296,43 @@ fn the_client_prefetches_a_bounded_number_of_batches_over_the_transport() {
     stop.store(true, Ordering::SeqCst);
     server.join().unwrap().unwrap();
 }
+
+/// A batch service that cannot open its port at first (here: every server slot of the topic is
+/// taken, as by servers killed a moment ago whose ports are not cleaned up yet) keeps trying,
+/// and answers once a slot is free, instead of ending while the process runs on.
+#[test]
+fn the_service_opens_its_port_once_it_can() {
+    let (_tmp, dir) = store_with(&episodes(&SOURCES, &[20, 20, 20]));
+    let server_side = transport();
+    let client_side = Transport::new(server_side.config().clone());
+    let topic = offcomm_settings::topics::BATCHES;
+    let mut taken = Vec::new();
+    while let Ok(port) = server_side.server(topic, 64) {
+        taken.push(port);
+        assert!(taken.len() < 64, "the transport has no limit on servers to fill");
+    }
+    let mut service = BatchService::new(&dir, 64, Served::All);
+    let stats = service.stats();
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let stop = stop.clone();
+        std::thread::spawn(move || serve_batches(&server_side, &mut service, &stop))
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(!server.is_finished(), "the service gave up on its port");
+    drop(taken);
+    let opts = BatchClientOptions {
+        batch_size: 4,
+        weights: fixed(&[("expert1", 1.0), ("expert2", 1.0), ("medium", 1.0)]),
+        seed: 1,
+        first_index: 0,
+        prefetch: 1,
+        timeout: Duration::from_secs(20),
+    };
+    let mut client = BatchClient::start(&client_side, opts);
+    assert_eq!(client.next_batch().unwrap().batch_size, 4);
+    assert!(stats.lock().unwrap().served >= 1);
+    drop(client); // before the service stops, so that no prefetch waits for its timeout
+    stop.store(true, Ordering::SeqCst);
+    server.join().unwrap().unwrap();
+}

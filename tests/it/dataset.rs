@@ -115,8 +115,11 @@ fn the_server_killed_at_random_moments_loses_no_acknowledged_episode() {
         // It stores again: it is ready.
         let before = acked;
         while look(status.as_mut(), &mut acked).is_none_or(|e| e <= before) {}
-        // A random moment: after a random number of further episodes.
-        let at = acked + rand.below(300);
+        // A random moment: after a random number of further episodes, at most a share of
+        // those left, so that every kill comes before the end however many episodes each
+        // restart lets through (more when the machine is loaded).
+        let share = (n - acked) / (2 * u64::from(KILLS - kill_no + 1));
+        let at = acked + rand.below(share.clamp(1, 300));
         while look(status.as_mut(), &mut acked).is_none_or(|e| e < at) {
             std::thread::sleep(Duration::from_millis(2));
         }
