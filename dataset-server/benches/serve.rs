@@ -156,7 +156,7 @@ fn main() {
     let stop = Arc::new(AtomicBool::new(false));
     let server = {
         let stop = stop.clone();
-        std::thread::spawn(move || serve_batches(&server_side, &mut service, &stop).unwrap())
+        std::thread::spawn(move || serve_batches(&server_side, &mut service, &stop))
     };
     let learner = Transport::new(cfg.transport.as_peer());
     let mut sizes = BTreeMap::new();

@@ -355,17 +355,12 @@ impl BatchService {
     }
 }
 
-/// Answers batch requests on [`topics::BATCHES`] with `service` until `stop` is set. A transport
-/// error on one request is logged and the loop goes on.
-pub fn serve_batches(
-    transport: &Transport,
-    service: &mut BatchService,
-    stop: &AtomicBool,
-) -> anyhow::Result<()> {
+/// Answers batch requests on [`topics::BATCHES`] with `service` until `stop` is set
+/// ([`serve_requests`]: a port not open yet is tried again, a failed answer is logged).
+pub fn serve_batches(transport: &Transport, service: &mut BatchService, stop: &AtomicBool) {
     serve_requests(transport, topics::BATCHES, topics::BATCH_MAX_LEN, "batch", stop, &mut |req| {
         service.answer(req)
     });
-    Ok(())
 }
 
 /// Answers requests on `topic` with `answer` until `stop`. Its own failures never end it: a

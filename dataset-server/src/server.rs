@@ -256,7 +256,7 @@ pub fn run_server(cfg: &Config, stop: &AtomicBool) -> Result<ServerSummary> {
 struct Services {
     done: Arc<AtomicBool>,
     status: std::thread::JoinHandle<()>,
-    batches: std::thread::JoinHandle<Result<()>>,
+    batches: std::thread::JoinHandle<()>,
     stats: Arc<Mutex<BatchStats>>,
 }
 
@@ -288,10 +288,9 @@ impl Services {
     /// Stops and joins both threads; returns what the batch service served.
     fn finish(self) -> Result<BatchStats> {
         self.done.store(true, Ordering::SeqCst);
-        let status = self.status.join();
-        match self.batches.join() {
-            Ok(r) => r.context("serving batches")?,
-            Err(_) => anyhow::bail!("the batch thread panicked"),
+        let (status, batches) = (self.status.join(), self.batches.join());
+        if batches.is_err() {
+            anyhow::bail!("the batch thread panicked");
         }
         if status.is_err() {
             anyhow::bail!("the status thread panicked");

@@ -294,7 +294,7 @@ fn the_client_prefetches_a_bounded_number_of_batches_over_the_transport() {
     assert_eq!(ok.next_batch().unwrap().batch_size, 4);
     drop(ok);
     stop.store(true, Ordering::SeqCst);
-    server.join().unwrap().unwrap();
+    server.join().unwrap();
 }
 
 /// A batch service that cannot open its port at first (here: every server slot of the topic is
@@ -334,5 +334,5 @@ fn the_service_opens_its_port_once_it_can() {
     assert!(stats.lock().unwrap().served >= 1);
     drop(client); // before the service stops, so that no prefetch waits for its timeout
     stop.store(true, Ordering::SeqCst);
-    server.join().unwrap().unwrap();
+    server.join().unwrap();
 }
