@@ -106,20 +106,10 @@ impl Sampler {
     pub fn new(ds: Dataset, limit: Option<usize>, max_batch_size: u32) -> Sampler {
         let limit = limit.map_or(ds.len(), |l| l.min(ds.len()));
         // Canonical orders, so that batches do not depend on the order in which the actors'
-        // episodes happened to arrive: sources by name, a source's episodes by their episode
-        // index `seq` (the same whatever the actor count) and actor, ties (a mixture of stores)
-        // by position.
+        // episodes happened to arrive: sources by name, a source's episodes by episode index.
         let mut names: Vec<String> = ds.sources().map(|s| s.name.to_string()).collect();
         names.sort();
-        let pools = names
-            .iter()
-            .map(|n| {
-                let all = ds.episodes_of(n);
-                let mut pool = all[..all.partition_point(|&i| (i as usize) < limit)].to_vec();
-                pool.sort_by_key(|&i| (ds.meta(i as usize).map(|m| (m.seq, m.actor_id)), i));
-                pool
-            })
-            .collect();
+        let pools = names.iter().map(|n| ds.in_episode_order(n, limit)).collect();
         Sampler { ds, limit, max_batch_size, names, pools }
     }
 

@@ -1523,6 +1523,17 @@ impl Dataset {
         self.index.episodes_of(source)
     }
 
+    /// The episodes of `source` among the first `limit`, in an order that does not depend on
+    /// the order in which the actors' episodes happened to arrive: by episode index `seq` (the
+    /// same whatever the actor count) and actor, ties (a mixture of stores) by position. Two
+    /// collections of one config list the same episodes in the same order here.
+    pub fn in_episode_order(&self, source: &str, limit: usize) -> Vec<u32> {
+        let all = self.episodes_of(source);
+        let mut pool = all[..all.partition_point(|&i| (i as usize) < limit)].to_vec();
+        pool.sort_by_key(|&i| (self.meta(i as usize).map(|m| (m.seq, m.actor_id)), i));
+        pool
+    }
+
     /// The frame of episode `index`, borrowed from the map, crc-checked again.
     pub fn frame(&self, index: usize) -> Result<&[u8], StoreError> {
         let e = self.index.entry(index)?;

@@ -193,6 +193,36 @@ impl VerifyReport {
     }
 }
 
+/// Whether the datasets (stores or mixtures) at `a` and `b` hold the same episodes, as a learner
+/// sees them: the same spec, the same sources, and per source the same episodes in episode
+/// order ([`Dataset::in_episode_order`]), however each collection's episodes happened to be
+/// stored. `None` if so; otherwise the first difference. Reads every episode of both.
+pub fn difference(a: &Path, b: &Path) -> Result<Option<String>, StoreError> {
+    let (a, b) = (Dataset::open(a)?, Dataset::open(b)?);
+    if a.spec() != b.spec() {
+        return Ok(Some(format!("the environments differ ({} against {})", a.spec().name, b.spec().name)));
+    }
+    let counts = |d: &Dataset| {
+        let mut v: Vec<(String, u64)> = d.sources().map(|s| (s.name.to_string(), s.episodes)).collect();
+        v.sort();
+        v
+    };
+    let (ca, cb) = (counts(&a), counts(&b));
+    if ca != cb {
+        return Ok(Some(format!("the sources or their episode counts differ ({ca:?} against {cb:?})")));
+    }
+    for (source, _) in &ca {
+        let (ea, eb) = (a.in_episode_order(source, a.len()), b.in_episode_order(source, b.len()));
+        for (&i, &j) in ea.iter().zip(&eb) {
+            let (x, y) = (a.episode(i as usize)?, b.episode(j as usize)?);
+            if x != y {
+                return Ok(Some(format!("episode {} of `{source}` differs", x.seq)));
+            }
+        }
+    }
+    Ok(None)
+}
+
 /// Checks every record's crcs and validates every episode frame (as `Episode::check_frame`,
 /// the decoder's checks without the copy). Reads everything; writes nothing.
 pub fn verify(dir: &Path) -> Result<VerifyReport, StoreError> {

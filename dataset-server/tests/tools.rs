@@ -335,3 +335,35 @@ print("numpy ok")
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn two_collections_of_the_same_episodes_are_the_same_dataset_whatever_their_order() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    let eps = episodes(&["expert1", "medium"], &[12, 6]);
+    let mut arrived = eps.clone();
+    arrived.reverse();
+    arrived.swap(2, 9);
+    store_at(&root.join("a"), &eps);
+    store_at(&root.join("b"), &arrived);
+    assert_eq!(tools::difference(&root.join("a"), &root.join("b")).unwrap(), None);
+    // A mixture over a store reads the same episodes as the store.
+    tools::mix(&[root.join("b")], &root.join("mix"), &opts("M", false, None)).unwrap();
+    assert_eq!(tools::difference(&root.join("a"), &root.join("mix")).unwrap(), None);
+
+    // One value of one episode changed, one episode fewer, another source: all told apart.
+    let mut changed = eps.clone();
+    changed[13].reward[0] += 1.0;
+    store_at(&root.join("changed"), &changed);
+    let why = tools::difference(&root.join("a"), &root.join("changed")).unwrap().unwrap();
+    assert!(why.contains(&format!("episode {} of `{}`", changed[13].seq, changed[13].source)), "{why}");
+    store_at(&root.join("fewer"), &eps[1..]);
+    let why = tools::difference(&root.join("a"), &root.join("fewer")).unwrap().unwrap();
+    assert!(why.contains("episode counts differ"), "{why}");
+    let mut renamed = eps.clone();
+    renamed[0].source = "expert2".into();
+    store_at(&root.join("renamed"), &renamed);
+    assert!(tools::difference(&root.join("a"), &root.join("renamed")).unwrap().is_some());
+    // A folder that is no dataset is an error, not a difference.
+    assert!(tools::difference(&root.join("a"), &root.join("nothing")).is_err());
+}

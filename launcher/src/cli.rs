@@ -100,6 +100,11 @@ pub enum Command {
         /// `prepare` entry then runs only if one of them collects with its policy.
         #[arg(long, value_delimiter = ',')]
         datasets: Option<Vec<String>>,
+        /// Another sweep's output folder whose finished runs are copied instead of trained
+        /// again, where a run's resolved config (but for its folders) and dataset episodes
+        /// are this sweep's; adds to the sweep file's `reuse`. Repeatable.
+        #[arg(long, value_name = "DIR")]
+        reuse: Vec<PathBuf>,
     },
 }
 

@@ -110,18 +110,26 @@ pub fn run(cli: Cli) -> Result<i32> {
             print!("{}", report::report(&runs)?);
             Ok(0)
         }
-        Command::Sweep { file, out, sets, prepare_sets, seeds, datasets } => {
+        Command::Sweep { file, out, sets, prepare_sets, seeds, datasets, reuse } => {
             if grid::is_grid(&file) {
-                if seeds.is_some() || datasets.is_some() || !prepare_sets.is_empty() {
+                if seeds.is_some() || datasets.is_some() || !prepare_sets.is_empty() || !reuse.is_empty() {
                     bail!(
-                        "{}: a grid has cells and runs, not seeds, datasets or prepare runs: use --set grid.runs=N or \
-                         --set 'grid.agents=[...]'",
+                        "{}: a grid has cells and runs, not seeds, datasets, prepare runs or runs to reuse: use \
+                         --set grid.runs=N or --set 'grid.agents=[...]'",
                         file.display()
                     );
                 }
                 grid::run(&file, out.as_deref(), &sets)
             } else {
-                sweep::run(&file, out.as_deref(), &sets, &prepare_sets, seeds.as_deref(), datasets.as_deref())
+                sweep::run(
+                    &file,
+                    out.as_deref(),
+                    &sets,
+                    &prepare_sets,
+                    seeds.as_deref(),
+                    datasets.as_deref(),
+                    &reuse,
+                )
             }
         }
     }

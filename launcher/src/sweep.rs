@@ -44,8 +44,15 @@
 //! the sweep's training runs and leaves the medium policy alone. One prepared before is reused
 //! only if its resolved config is the one this sweep would write; otherwise the sweep stops and
 //! says which keys differ.
+//!
+//! `reuse = ["runs/table1-room"]` in the file (or `--reuse DIR`) names other sweeps' folders: a
+//! run whose resolved config (but for its folders) is that of a finished run there, on a
+//! dataset with the same episodes, is copied from there instead of trained again, and says so
+//! in `reused-from`. Training is deterministic on one machine, so the copy is the run this
+//! sweep would have trained there (on another CPU the digits would differ: docs/results.md,
+//! "Reproducibility").
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::Ordering;
@@ -79,6 +86,11 @@ pub struct Sweep {
     /// Output folder [default: runs/<sweep file name>].
     #[serde(default)]
     pub out: Option<PathBuf>,
+    /// Other sweeps' output folders (relative to the working directory) whose finished runs
+    /// this sweep copies instead of training again: see [`Reusable`]. A folder that does not
+    /// exist is passed over.
+    #[serde(default)]
+    pub reuse: Vec<PathBuf>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -280,9 +292,11 @@ pub fn run(
     prepare_extra: &[String],
     seeds: Option<&[u64]>,
     datasets: Option<&[String]>,
+    reuse: &[PathBuf],
 ) -> Result<i32> {
     let stop = signals::install();
     let (mut s, out) = load(path, out)?;
+    s.reuse.extend(reuse.iter().cloned());
     if let Some(these) = seeds {
         s.seeds = pick_seeds(these)?;
     }
@@ -363,8 +377,9 @@ pub fn run(
         served.push(mix);
     }
 
+    let mut reusable = Reusable::scan(&s.reuse, &out)?;
     let mut todo = VecDeque::new();
-    let mut skipped = 0;
+    let (mut skipped, mut reused) = (0, 0);
     for (d, mix) in s.datasets.iter().zip(&served) {
         for m in &s.methods {
             for &seed in &s.seeds {
@@ -373,21 +388,49 @@ pub fn run(
                     skipped += 1;
                     continue;
                 }
-                let args = train_args(&s, d, m, seed, mix, &dir, extra);
-                todo.push_back(Job {
-                    label: RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed },
-                    dir,
-                    args,
-                });
+                let label = RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed };
+                let sets = train_sets(&s, d, m, seed, mix, extra);
+                if !reusable.is_empty() {
+                    let want = offcomm_settings::Config::load(&d.config, &sets, Some(&dir))
+                        .with_context(|| format!("resolving the config of {}", dir.display()))?;
+                    if let Some(from) = reusable.find(&want, mix) {
+                        copy_run(&from, &dir, &want, &label)?;
+                        reused += 1;
+                        let score = last_eval(&dir).map_or(String::from("no evaluation"), |(step, ret)| {
+                            format!("return {ret:.3} at step {step}")
+                        });
+                        eprintln!(
+                            "sweep: reused {} / {} / seed {seed} from {}: {score}",
+                            d.name,
+                            m.name,
+                            from.display()
+                        );
+                        continue;
+                    }
+                }
+                let args = with_sets(
+                    vec![
+                        "train".to_string(),
+                        d.config.display().to_string(),
+                        "--out".into(),
+                        dir.display().to_string(),
+                    ],
+                    &sets,
+                );
+                todo.push_back(Job { label, dir, args });
             }
         }
     }
-    let total = todo.len() + skipped;
+    let total = todo.len() + skipped + reused;
     let parallel = s.parallel.unwrap_or_else(|| (crate::cores() / 2).max(1)).max(1);
-    eprintln!("sweep: {total} runs ({skipped} done before), {parallel} at a time, in {}", out.display());
+    let copied = if reused > 0 { format!(", {reused} reused") } else { String::new() };
+    eprintln!(
+        "sweep: {total} runs ({skipped} done before{copied}), {parallel} at a time, in {}",
+        out.display()
+    );
     let started = Instant::now();
     let mut running: Vec<Running> = Vec::new();
-    let mut finished = skipped;
+    let mut finished = skipped + reused;
     let mut failed = Vec::new();
     loop {
         if stop.load(Ordering::SeqCst) {
@@ -460,21 +503,133 @@ pub fn run(
     Ok(0)
 }
 
-/// The `offcomm train` arguments of one run on the served mixture `mix`: the file's overrides,
-/// general to particular, then the command line's `extra` (the last of one key wins).
-fn train_args(
-    s: &Sweep,
-    d: &Named,
-    m: &Method,
-    seed: u64,
-    mix: &Path,
-    dir: &Path,
-    extra: &[String],
-) -> Vec<String> {
-    let args =
-        vec!["train".to_string(), d.config.display().to_string(), "--out".into(), dir.display().to_string()];
-    let sets = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
-    with_sets(args, sets.iter().chain(&s.set).chain(&d.set).chain(&m.set).chain(extra))
+/// The `--set` overrides of one run on the served mixture `mix` (the run trains with
+/// `offcomm train <dataset config> --out <its folder>` and these): the file's overrides, general
+/// to particular, then the command line's `extra` (the last of one key wins).
+fn train_sets(s: &Sweep, d: &Named, m: &Method, seed: u64, mix: &Path, extra: &[String]) -> Vec<String> {
+    let own = [format!("dataset.dir=\"{}\"", mix.display()), format!("learner.seed={seed}")];
+    own.into_iter().chain(s.set.iter().chain(&d.set).chain(&m.set).chain(extra).cloned()).collect()
+}
+
+/// The finished runs of other sweeps' folders (`reuse`) that a run of this sweep may copy: one
+/// is reused when its resolved config equals the run's but for their folders
+/// ([`offcomm_settings::Config::without_places`]) and its dataset holds the same episodes as
+/// the run's ([`offcomm_dataset::tools::difference`], once per pair of datasets).
+struct Reusable {
+    /// Each finished run: its folder, its config without places, the dataset it trained on.
+    runs: Vec<(PathBuf, offcomm_settings::Config, PathBuf)>,
+    /// (this sweep's dataset, another's) -> the same episodes.
+    same: HashMap<(PathBuf, PathBuf), bool>,
+}
+
+impl Reusable {
+    /// The finished runs (`<dir>/<dataset>/<method>/seed<n>/done`) under `dirs`, except those
+    /// of `out` itself; a folder that does not exist is passed over with a note, and so is a
+    /// run whose config does not load (it is trained again).
+    fn scan(dirs: &[PathBuf], out: &Path) -> Result<Reusable> {
+        let mut runs = Vec::new();
+        let children = |dir: &Path| -> Vec<PathBuf> {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map(|r| r.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect())
+                .unwrap_or_default();
+            v.sort();
+            v
+        };
+        for dir in dirs {
+            let dir = if dir.is_absolute() { dir.clone() } else { std::env::current_dir()?.join(dir) };
+            if !dir.is_dir() {
+                eprintln!("sweep: nothing to reuse in {} (no such folder)", dir.display());
+                continue;
+            }
+            if dir.canonicalize().ok() == out.canonicalize().ok() {
+                continue;
+            }
+            let before = runs.len();
+            for run in children(&dir).iter().flat_map(|d| children(d)).flat_map(|m| children(&m)) {
+                let config = run.join("config.toml");
+                if !run.join("done").exists() || !config.exists() {
+                    continue;
+                }
+                match offcomm_settings::Config::load(&config, &[], None) {
+                    Ok(cfg) => {
+                        let data = cfg.dataset.dir.clone();
+                        runs.push((run, cfg.without_places(), data));
+                    }
+                    Err(e) => eprintln!("sweep: not reusing {}: {e}", run.display()),
+                }
+            }
+            eprintln!("sweep: {} finished runs to reuse from in {}", runs.len() - before, dir.display());
+        }
+        Ok(Reusable { runs, same: HashMap::new() })
+    }
+
+    fn is_empty(&self) -> bool {
+        self.runs.is_empty()
+    }
+
+    /// A finished run that trained as `want` would, on the episodes of `mix`.
+    fn find(&mut self, want: &offcomm_settings::Config, mix: &Path) -> Option<PathBuf> {
+        let key = want.without_places();
+        for (run, cfg, theirs) in &self.runs {
+            if *cfg != key {
+                continue;
+            }
+            let same = self.same.entry((mix.to_path_buf(), theirs.clone())).or_insert_with(|| {
+                match offcomm_dataset::tools::difference(mix, theirs) {
+                    Ok(None) => true,
+                    Ok(Some(why)) => {
+                        eprintln!("sweep: not reusing runs on {}: {why}", theirs.display());
+                        false
+                    }
+                    Err(e) => {
+                        eprintln!("sweep: not reusing runs on {}: {e}", theirs.display());
+                        false
+                    }
+                }
+            });
+            if *same {
+                return Some(run.clone());
+            }
+        }
+        None
+    }
+}
+
+/// Copies the finished run `from` to `to` as this sweep's run `label` with the resolved config
+/// `want` (its own folders), `reused-from` naming the original. The copy is made beside `to`
+/// and renamed over it (an unfinished run there is replaced), so an interrupted copy leaves no
+/// run that looks finished.
+fn copy_run(from: &Path, to: &Path, want: &offcomm_settings::Config, label: &RunLabel) -> Result<()> {
+    fn copy_tree(from: &Path, to: &Path) -> std::io::Result<()> {
+        std::fs::create_dir_all(to)?;
+        for e in std::fs::read_dir(from)? {
+            let e = e?;
+            let (src, dst) = (e.path(), to.join(e.file_name()));
+            if e.file_type()?.is_dir() {
+                copy_tree(&src, &dst)?;
+            } else if !matches!(
+                e.file_name().to_str(),
+                Some("config.toml" | "run.json" | "done" | "reused-from")
+            ) {
+                std::fs::copy(&src, &dst)?;
+            }
+        }
+        Ok(())
+    }
+    let tmp = to.with_extension("reusing");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    copy_tree(from, &tmp).with_context(|| format!("copying {} to {}", from.display(), tmp.display()))?;
+    std::fs::write(tmp.join("config.toml"), want.to_toml())?;
+    std::fs::write(tmp.join("run.json"), serde_json::to_vec_pretty(label)?)?;
+    std::fs::write(tmp.join("reused-from"), format!("{}\n", from.display()))?;
+    std::fs::write(tmp.join("done"), b"")?;
+    if to.exists() {
+        std::fs::remove_dir_all(to)?;
+    }
+    std::fs::rename(&tmp, to).with_context(|| format!("moving the copy into {}", to.display()))?;
+    Ok(())
 }
 
 /// The overrides a dataset's collection gets, in order: the sweep's `set`, the dataset's own,
@@ -558,7 +713,7 @@ mod tests {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/sweeps/table1-room.toml");
         let (s, _) = load(&file, Some(Path::new("/tmp/unused"))).unwrap();
         let steps = |d: &Named, extra: &[String]| {
-            let args = train_args(&s, d, &s.methods[0], 1, Path::new("m"), Path::new("r"), extra);
+            let args = train_sets(&s, d, &s.methods[0], 1, Path::new("m"), extra);
             let last = args.iter().rev().find(|a| a.starts_with("learner.steps=")).cloned();
             last.unwrap().trim_start_matches("learner.steps=").to_string()
         };

@@ -303,6 +303,17 @@ impl Config {
         Ok(())
     }
 
+    /// This config with what only places a run cleared: its output folder, its topics'
+    /// namespace and its dataset folder. Two runs whose configs are equal this way, on the same
+    /// episodes (the dataset crate's `tools::difference` checks those), train the same.
+    pub fn without_places(&self) -> Config {
+        let mut c = self.clone();
+        c.out = None;
+        c.transport.namespace = String::new();
+        c.dataset.dir = PathBuf::new();
+        c
+    }
+
     /// The run's output folder (always set once loaded).
     pub fn out_dir(&self) -> &Path {
         self.out.as_deref().expect("config is resolved")

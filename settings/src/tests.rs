@@ -66,3 +66,14 @@ fn resolved_config_reloads_to_itself() {
     assert_eq!(again, c);
     assert!(c.dataset.dir.starts_with(c.out_dir()));
 }
+
+#[test]
+fn configs_without_places_differ_only_in_what_trains_differently() {
+    let a = load(ROOM, &["dataset.dir=\"/a/served\""]);
+    let b = load(ROOM, &["dataset.dir=\"/b/served\""]);
+    assert_ne!(a.out_dir(), b.out_dir());
+    assert_ne!((&a.transport.namespace, &a.dataset.dir), (&b.transport.namespace, &b.dataset.dir));
+    assert_eq!(a.without_places(), b.without_places());
+    let c = load(ROOM, &["dataset.dir=\"/a/served\"", "learner.seed=2"]);
+    assert_ne!(a.without_places(), c.without_places());
+}

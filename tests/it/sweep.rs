@@ -88,6 +88,62 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
     }
 }
 
+/// A sweep whose file names another's folder in `reuse` copies the finished runs there that
+/// train as its own would (same resolved config but for folders, same episodes), trains the
+/// rest, and reuses nothing once a setting differs.
+#[test]
+fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
+    let cwd = tempfile::tempdir().unwrap();
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/room-expert-expert.toml");
+    let sweep_file = |name: &str, methods: &[&str], reuse: &str| {
+        let mut text = format!(
+            "[sweep]\nseeds = [1]\nparallel = 2\n{reuse}\n[[sweep.datasets]]\nname = \"EE\"\nconfig = \"{}\"\n",
+            config.display()
+        );
+        for m in methods {
+            text += &format!("[[sweep.methods]]\nname = \"{m}\"\nset = [\"learner.method=\\\"{m}\\\"\"]\n");
+        }
+        let path = cwd.path().join(format!("{name}.toml"));
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let sweep = |file: &Path, out: &str, more: &[&str]| {
+        let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
+        for kv in TINY.iter().chain(more) {
+            args.extend(["--set".to_string(), kv.to_string()]);
+        }
+        let o = offcomm(cwd.path(), &args);
+        assert_success(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let run = |out: &str, method: &str| cwd.path().join(out).join("EE").join(method).join("seed1");
+    sweep(&sweep_file("first", &["mhci"], ""), "first", &[]);
+
+    let second = sweep_file("second", &["mhci", "imitation"], "reuse = [\"first\", \"missing\"]");
+    let log = sweep(&second, "second", &[]);
+    assert!(log.contains("(0 done before, 1 reused)") && log.contains("nothing to reuse in"), "{log}");
+    assert!(log.contains("sweep: reused EE / mhci / seed 1 from"), "{log}");
+    let eval = |out: &str, m: &str| std::fs::read_to_string(run(out, m).join("learner/eval.csv")).unwrap();
+    assert_eq!(eval("second", "mhci"), eval("first", "mhci"));
+    let from = std::fs::read_to_string(run("second", "mhci").join("reused-from")).unwrap();
+    assert_eq!(Path::new(from.trim()), run("first", "mhci"));
+    // The copy is this sweep's run: its own folders in its config, and it is finished.
+    let cfg = std::fs::read_to_string(run("second", "mhci").join("config.toml")).unwrap();
+    assert!(cfg.contains(&run("second", "mhci").display().to_string()) && !cfg.contains("first"), "{cfg}");
+    assert!(
+        run("second", "imitation").join("done").exists()
+            && !run("second", "imitation").join("reused-from").exists()
+    );
+    let report = offcomm(cwd.path(), &["report".to_string(), "second".into()]);
+    assert_success(&report);
+    assert!(String::from_utf8_lossy(&report.stdout).contains("(n = 1)"));
+
+    // Another setting: nothing of the first sweep trains as these runs would.
+    let log = sweep(&second, "third", &["learner.steps=6"]);
+    assert!(log.contains("(0 done before)") && !log.contains("sweep: reused"), "{log}");
+    assert_no_leftovers(cwd.path());
+}
+
 /// A figure's grid at tiny size: two cells of each row count, two runs each, a few steps.
 fn grid_runs_tiny_resumes_and_reports(file: &Path) {
     let cwd = tempfile::tempdir().unwrap();
