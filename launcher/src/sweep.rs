@@ -597,8 +597,8 @@ impl Reusable {
 
 /// Copies the finished run `from` to `to` as this sweep's run `label` with the resolved config
 /// `want` (its own folders), `reused-from` naming the original. The copy is made beside `to`
-/// and renamed over it (an unfinished run there is replaced), so an interrupted copy leaves no
-/// run that looks finished.
+/// and renamed over it (an unfinished run there is replaced), and marked `done` last, so an
+/// interrupted copy leaves no run that looks finished.
 fn copy_run(from: &Path, to: &Path, want: &offcomm_settings::Config, label: &RunLabel) -> Result<()> {
     fn copy_tree(from: &Path, to: &Path) -> std::io::Result<()> {
         std::fs::create_dir_all(to)?;
@@ -624,11 +624,11 @@ fn copy_run(from: &Path, to: &Path, want: &offcomm_settings::Config, label: &Run
     std::fs::write(tmp.join("config.toml"), want.to_toml())?;
     std::fs::write(tmp.join("run.json"), serde_json::to_vec_pretty(label)?)?;
     std::fs::write(tmp.join("reused-from"), format!("{}\n", from.display()))?;
-    std::fs::write(tmp.join("done"), b"")?;
     if to.exists() {
         std::fs::remove_dir_all(to)?;
     }
     std::fs::rename(&tmp, to).with_context(|| format!("moving the copy into {}", to.display()))?;
+    std::fs::write(to.join("done"), b"")?;
     Ok(())
 }
 

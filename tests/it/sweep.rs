@@ -144,6 +144,24 @@ fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
     assert_no_leftovers(cwd.path());
 }
 
+/// A grid file has no seeds, datasets, prepare runs or runs to reuse: each of those options is
+/// refused with a message, before anything runs.
+#[test]
+fn a_grid_refuses_the_options_of_a_sweep() {
+    let cwd = tempfile::tempdir().unwrap();
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sweeps/figure1-game.toml");
+    for option in
+        [["--seeds", "1"], ["--datasets", "x"], ["--prepare-set", "learner.steps=1"], ["--reuse", "x"]]
+    {
+        let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), "g".into()];
+        args.extend(option.iter().map(|s| s.to_string()));
+        let o = offcomm(cwd.path(), &args);
+        let log = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && log.contains("a grid has cells and runs"), "{option:?}: {log}");
+        assert!(!cwd.path().join("g").exists(), "{option:?}: the grid started");
+    }
+}
+
 /// A figure's grid at tiny size: two cells of each row count, two runs each, a few steps.
 fn grid_runs_tiny_resumes_and_reports(file: &Path) {
     let cwd = tempfile::tempdir().unwrap();
