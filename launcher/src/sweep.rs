@@ -396,9 +396,7 @@ pub fn run(
                     if let Some(from) = reusable.find(&want, mix) {
                         copy_run(&from, &dir, &want, &label)?;
                         reused += 1;
-                        let score = last_eval(&dir).map_or(String::from("no evaluation"), |(step, ret)| {
-                            format!("return {ret:.3} at step {step}")
-                        });
+                        let score = score_line(&dir);
                         eprintln!(
                             "sweep: reused {} / {} / seed {seed} from {}: {score}",
                             d.name,
@@ -471,9 +469,7 @@ pub fn run(
                 let RunLabel { dataset, method, seed } = &r.job.label;
                 if status.success() {
                     std::fs::write(r.job.dir.join("done"), b"")?;
-                    let score = last_eval(&r.job.dir).map_or(String::from("no evaluation"), |(step, ret)| {
-                        format!("return {ret:.3} at step {step}")
-                    });
+                    let score = score_line(&r.job.dir);
                     eprintln!(
                         "sweep: [{finished}/{total}] {dataset} / {method} / seed {seed}: {score} ({secs:.0} s, {:.0} s in all)",
                         started.elapsed().as_secs_f64()
@@ -665,6 +661,12 @@ fn step(exe: &Path, args: &[String], log: &Path) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A finished run's last evaluation as its progress line says it.
+fn score_line(run: &Path) -> String {
+    last_eval(run)
+        .map_or(String::from("no evaluation"), |(step, ret)| format!("return {ret:.3} at step {step}"))
 }
 
 /// The last row of a run's `eval.csv`: (step, mean return).
