@@ -263,6 +263,22 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
     Ok(rows.into_values().collect())
 }
 
+/// Opens `runs.csv` to append rows to: a new file gets the header, and a last line cut off
+/// by a crash is ended first, so the next row is not glued to it (and lost with it).
+fn open_rows(path: &Path) -> Result<std::fs::File> {
+    let open = || -> std::io::Result<std::fs::File> {
+        let fresh = !path.exists();
+        let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+        if fresh {
+            writeln!(csv, "{HEADER}")?;
+        } else if !std::fs::read(path)?.ends_with(b"\n") {
+            writeln!(csv)?;
+        }
+        Ok(csv)
+    };
+    open().with_context(|| format!("opening {}", path.display()))
+}
+
 /// Trains every method on run `run` of cell (n, p).
 fn one_run(g: &Grid, methods: &[GameMethod], n: u32, p: u32, run: u32) -> Result<Vec<Row>> {
     let base = mix(&[g.seed, u64::from(n), u64::from(p), u64::from(run)]);
@@ -291,9 +307,12 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     let (g, out) = load(path, out, sets)?;
     let methods = g.methods()?;
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let rows = read_rows(&out)?;
+    if !rows.is_empty() {
+        check_resumable(&g, &out)?;
+    }
     // The resolved grid beside its outputs.
     std::fs::write(out.join("grid.toml"), format!("# {}\n{}", path.display(), resolved(&g)?))?;
-    let rows = read_rows(&out)?;
     // Per cell and method, the accuracies so far (for the line at a cell's end).
     let mut accuracies: BTreeMap<(u32, u32), BTreeMap<String, Vec<f64>>> = BTreeMap::new();
     for r in &rows {
@@ -312,11 +331,7 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
         per.into_iter().filter(|&(_, c)| c >= methods.len()).map(|(k, _)| k).collect()
     };
     let csv_path = out.join("runs.csv");
-    let fresh = !csv_path.exists();
-    let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(&csv_path)?;
-    if fresh {
-        writeln!(csv, "{HEADER}")?;
-    }
+    let mut csv = open_rows(&csv_path)?;
     let cells = g.cells();
     // Run-major: every cell gets its run r before any gets r + 1, so an interrupted grid has
     // about as many runs in every cell.
@@ -363,12 +378,24 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
         for result in rx {
             match result {
                 Ok(rows) => {
+                    // On disk before the run counts as done: a crash of the machine loses no
+                    // finished run, and a full disk stops the grid rather than dropping rows.
+                    let written = rows
+                        .iter()
+                        .try_for_each(|row| writeln!(csv, "{}", row.csv()))
+                        .and_then(|()| csv.flush())
+                        .and_then(|()| csv.sync_data());
+                    if let Err(e) = written {
+                        stop.store(true, Ordering::SeqCst);
+                        failure.get_or_insert(
+                            anyhow::Error::new(e).context(format!("writing {}", csv_path.display())),
+                        );
+                        continue;
+                    }
                     for row in &rows {
-                        let _ = writeln!(csv, "{}", row.csv());
                         let cell = accuracies.entry((row.n, row.p)).or_default();
                         cell.entry(row.method.clone()).or_default().push(row.result.accuracy);
                     }
-                    let _ = csv.flush();
                     finished += 1;
                     let (n, p) = (rows[0].n, rows[0].p);
                     let c = per_cell.entry((n, p)).or_default();
@@ -406,6 +433,48 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     }
     eprintln!("grid: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());
     Ok(0)
+}
+
+/// The settings `a` and `b` train differently with, as `key = a's value, b's value`: every key
+/// but which cells and methods run, how many runs (`agents`, `p`, `methods`, `runs`), how many
+/// at a time (`parallel`) and where (`out`). Run r of cell (n, p) depends on nothing else, so
+/// grids that differ only in those keys give the same rows and may share a `runs.csv`.
+fn training_differences(a: &Grid, b: &Grid) -> Vec<String> {
+    let mut out = Vec::new();
+    macro_rules! compare {
+        ($($key:ident),*) => {$(
+            if a.$key != b.$key {
+                out.push(format!("{} = {} here, {} there", stringify!($key), a.$key, b.$key));
+            }
+        )*};
+    }
+    compare!(q, size, eval_size, hidden, lr, patience, eval_every, max_steps, seed);
+    out
+}
+
+/// Refuses to add runs to `out`'s `runs.csv` unless its `grid.toml` trained them as `g` trains:
+/// a grid resumed with other settings (or into another grid's folder) would mix two
+/// experiments' runs in one table without a word.
+fn check_resumable(g: &Grid, out: &Path) -> Result<()> {
+    let path = out.join("grid.toml");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "{} holds finished runs but no readable grid.toml to say how they were trained",
+            out.display()
+        )
+    })?;
+    let before: Grid = toml::from_str::<File>(&text)
+        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?
+        .grid;
+    let differences = training_differences(g, &before);
+    if !differences.is_empty() {
+        bail!(
+            "{} holds runs trained with other settings ({}); resume with those, or give another --out",
+            out.display(),
+            differences.join("; ")
+        );
+    }
+    Ok(())
 }
 
 /// The grid as a `[grid]` file, every key with its value (the defaults filled in).
@@ -529,8 +598,33 @@ mod tests {
         let older = Row { result: GameResult { accuracy: 0.5, ..row.result.clone() }, ..row.clone() };
         let text = format!("{HEADER}\n{}\n{}\n4,8,fit,4,0.7", older.csv(), row.csv());
         std::fs::write(dir.join("runs.csv"), text).unwrap();
-        assert_eq!(read_rows(&dir).unwrap(), vec![row]);
+        assert_eq!(read_rows(&dir).unwrap(), vec![row.clone()]);
+        // The next row, appended after the torn line, is read back.
+        let next = Row { run: 5, ..row.clone() };
+        writeln!(open_rows(&dir.join("runs.csv")).unwrap(), "{}", next.csv()).unwrap();
+        assert_eq!(read_rows(&dir).unwrap(), vec![row, next]);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_grid_resumes_only_runs_trained_with_its_settings() {
+        let dir = tempfile::tempdir().unwrap();
+        let grid = |extra: &str| -> Grid {
+            toml::from_str::<File>(&format!("[grid]\np = [4, 8]\n{extra}")).unwrap().grid
+        };
+        let before = grid("agents = [2, 4]\nruns = 10\nlr = 0.1\n");
+        std::fs::write(dir.path().join("grid.toml"), format!("# x.toml\n{}", resolved(&before).unwrap()))
+            .unwrap();
+        // More runs, other cells, other methods, another parallelism: the same runs.
+        let more = grid("agents = [2, 4, 6]\nruns = 100\nmethods = [\"fit\"]\nparallel = 1\nlr = 0.1\n");
+        check_resumable(&more, dir.path()).unwrap();
+        let err = check_resumable(&grid("agents = [2]\nlr = 0.2\nmax_steps = 7\n"), dir.path())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("lr = 0.2 here, 0.1 there") && err.contains("max_steps = 7 here"), "{err}");
+        std::fs::remove_file(dir.path().join("grid.toml")).unwrap();
+        let err = format!("{:#}", check_resumable(&before, dir.path()).unwrap_err());
+        assert!(err.contains("no readable grid.toml"), "{err}");
     }
 
     #[test]
