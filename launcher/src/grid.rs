@@ -266,13 +266,19 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
 /// Opens `runs.csv` to append rows to: a new file gets the header, and a last line cut off
 /// by a crash is ended first, so the next row is not glued to it (and lost with it).
 fn open_rows(path: &Path) -> Result<std::fs::File> {
+    use std::io::{Read, Seek, SeekFrom};
     let open = || -> std::io::Result<std::fs::File> {
-        let fresh = !path.exists();
-        let mut csv = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
-        if fresh {
+        let mut csv = std::fs::OpenOptions::new().create(true).read(true).append(true).open(path)?;
+        if csv.metadata()?.len() == 0 {
             writeln!(csv, "{HEADER}")?;
-        } else if !std::fs::read(path)?.ends_with(b"\n") {
-            writeln!(csv)?;
+        } else {
+            // Only the last byte: appends go to the end whatever the position.
+            let mut last = [0u8];
+            csv.seek(SeekFrom::End(-1))?;
+            csv.read_exact(&mut last)?;
+            if last[0] != b'\n' {
+                writeln!(csv)?;
+            }
         }
         Ok(csv)
     };
@@ -456,16 +462,12 @@ fn training_differences(a: &Grid, b: &Grid) -> Vec<String> {
 /// a grid resumed with other settings (or into another grid's folder) would mix two
 /// experiments' runs in one table without a word.
 fn check_resumable(g: &Grid, out: &Path) -> Result<()> {
-    let path = out.join("grid.toml");
-    let text = std::fs::read_to_string(&path).with_context(|| {
+    let (before, _) = load(&out.join("grid.toml"), Some(out), &[]).with_context(|| {
         format!(
             "{} holds finished runs but no readable grid.toml to say how they were trained",
             out.display()
         )
     })?;
-    let before: Grid = toml::from_str::<File>(&text)
-        .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.message()))?
-        .grid;
     let differences = training_differences(g, &before);
     if !differences.is_empty() {
         bail!(
@@ -602,7 +604,11 @@ mod tests {
         // The next row, appended after the torn line, is read back.
         let next = Row { run: 5, ..row.clone() };
         writeln!(open_rows(&dir.join("runs.csv")).unwrap(), "{}", next.csv()).unwrap();
-        assert_eq!(read_rows(&dir).unwrap(), vec![row, next]);
+        assert_eq!(read_rows(&dir).unwrap(), vec![row, next.clone()]);
+        // An empty runs.csv (a crash before its header) gets the header.
+        std::fs::write(dir.join("runs.csv"), "").unwrap();
+        writeln!(open_rows(&dir.join("runs.csv")).unwrap(), "{}", next.csv()).unwrap();
+        assert_eq!(read_rows(&dir).unwrap(), vec![next]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
