@@ -329,16 +329,18 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
             .or_default()
             .push(r.result.accuracy);
     }
+    let cells = g.cells();
+    // The finished runs of this grid's cells and run numbers: a folder may hold more (a
+    // resume may ask for fewer cells or runs), which are kept but not counted.
     let done: BTreeSet<(u32, u32, u32)> = {
         let mut per: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
-        for r in &rows {
+        for r in rows.iter().filter(|r| r.run < g.runs && cells.contains(&(r.n, r.p))) {
             *per.entry((r.n, r.p, r.run)).or_default() += 1;
         }
         per.into_iter().filter(|&(_, c)| c >= methods.len()).map(|(k, _)| k).collect()
     };
     let csv_path = out.join("runs.csv");
     let mut csv = open_rows(&csv_path)?;
-    let cells = g.cells();
     // Run-major: every cell gets its run r before any gets r + 1, so an interrupted grid has
     // about as many runs in every cell.
     let todo: Vec<(u32, u32, u32)> = (0..g.runs)
