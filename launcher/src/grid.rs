@@ -447,17 +447,24 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
 /// but which cells and methods run, how many runs (`agents`, `p`, `methods`, `runs`), how many
 /// at a time (`parallel`) and where (`out`). Run r of cell (n, p) depends on nothing else, so
 /// grids that differ only in those keys give the same rows and may share a `runs.csv`.
-fn training_differences(a: &Grid, b: &Grid) -> Vec<String> {
-    let mut out = Vec::new();
-    macro_rules! compare {
-        ($($key:ident),*) => {$(
-            if a.$key != b.$key {
-                out.push(format!("{} = {} here, {} there", stringify!($key), a.$key, b.$key));
-            }
-        )*};
-    }
-    compare!(q, size, eval_size, hidden, lr, patience, eval_every, max_steps, seed);
-    out
+/// The `[grid]` keys a resumed grid may change: which cells, methods and run numbers it trains,
+/// how many at a time and where it writes. Every other key says how a run is trained, so a new
+/// key is compared unless it is listed here.
+const RESUMABLE_KEYS: &[&str] = &["agents", "p", "runs", "methods", "parallel", "out"];
+
+/// "key = here's value here, there's value there" for each training setting `a` and `b` differ in.
+fn training_differences(a: &Grid, b: &Grid) -> Result<Vec<String>> {
+    let table = |g: &Grid| -> Result<toml::Table> {
+        toml::Table::try_from(g).context("comparing the grid's settings")
+    };
+    let (a, b) = (table(a)?, table(b)?);
+    let keys: BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    let shown = |v: Option<&toml::Value>| v.map_or("unset".to_string(), toml::Value::to_string);
+    Ok(keys
+        .into_iter()
+        .filter(|k| !RESUMABLE_KEYS.contains(&k.as_str()) && a.get(*k) != b.get(*k))
+        .map(|k| format!("{k} = {} here, {} there", shown(a.get(k)), shown(b.get(k))))
+        .collect())
 }
 
 /// Refuses to add runs to `out`'s `runs.csv` unless its `grid.toml` trained them as `g` trains:
@@ -470,7 +477,7 @@ fn check_resumable(g: &Grid, out: &Path) -> Result<()> {
             out.display()
         )
     })?;
-    let differences = training_differences(g, &before);
+    let differences = training_differences(g, &before)?;
     if !differences.is_empty() {
         bail!(
             "{} holds runs trained with other settings ({}); resume with those, or give another --out",
@@ -630,6 +637,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("lr = 0.2 here, 0.1 there") && err.contains("max_steps = 7 here"), "{err}");
+        // Every key outside the resumable ones is compared, including ones added later.
+        let err =
+            check_resumable(&grid("agents = [2, 4]\nruns = 10\nlr = 0.1\nseed = 3\nq = 3\n"), dir.path())
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("seed = 3 here, 0 there") && err.contains("q = 3 here, 2 there"), "{err}");
         std::fs::remove_file(dir.path().join("grid.toml")).unwrap();
         let err = format!("{:#}", check_resumable(&before, dir.path()).unwrap_err());
         assert!(err.contains("no readable grid.toml"), "{err}");
