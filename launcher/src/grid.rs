@@ -443,16 +443,14 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     Ok(0)
 }
 
-/// The settings `a` and `b` train differently with, as `key = a's value, b's value`: every key
-/// but which cells and methods run, how many runs (`agents`, `p`, `methods`, `runs`), how many
-/// at a time (`parallel`) and where (`out`). Run r of cell (n, p) depends on nothing else, so
-/// grids that differ only in those keys give the same rows and may share a `runs.csv`.
-/// The `[grid]` keys a resumed grid may change: which cells, methods and run numbers it trains,
-/// how many at a time and where it writes. Every other key says how a run is trained, so a new
-/// key is compared unless it is listed here.
+/// The `[grid]` keys a resumed grid may change: which cells, methods and run numbers it trains
+/// (`agents`, `p`, `methods`, `runs`), how many at a time (`parallel`) and where (`out`). Run r
+/// of cell (n, p) depends on nothing else, so grids that differ only in these keys give the same
+/// rows and may share a `runs.csv`. Every other key says how a run is trained and is compared,
+/// a key added later included.
 const RESUMABLE_KEYS: &[&str] = &["agents", "p", "runs", "methods", "parallel", "out"];
 
-/// "key = here's value here, there's value there" for each training setting `a` and `b` differ in.
+/// The settings `a` and `b` train differently with, as `key = a's value here, b's value there`.
 fn training_differences(a: &Grid, b: &Grid) -> Result<Vec<String>> {
     let table = |g: &Grid| -> Result<toml::Table> {
         toml::Table::try_from(g).context("comparing the grid's settings")
