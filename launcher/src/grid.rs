@@ -436,7 +436,10 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
         return Err(e.context("a grid run failed; the finished runs are kept in runs.csv"));
     }
     if stop.load(Ordering::SeqCst) {
-        eprintln!("grid: interrupted; {finished}/{total} runs done; the same command resumes");
+        eprintln!(
+            "grid: interrupted after {:.0} s; {finished}/{total} runs done; the same command resumes",
+            started.elapsed().as_secs_f64()
+        );
         return Ok(130);
     }
     eprintln!("grid: {finished}/{total} runs in {:.0} s", started.elapsed().as_secs_f64());

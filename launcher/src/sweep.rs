@@ -439,7 +439,10 @@ pub fn run(
             for r in running.iter_mut() {
                 let _ = r.child.wait();
             }
-            eprintln!("sweep: interrupted; {finished}/{total} runs done; the same command resumes");
+            eprintln!(
+                "sweep: interrupted after {:.0} s; {finished}/{total} runs done; the same command resumes",
+                started.elapsed().as_secs_f64()
+            );
             return Ok(130);
         }
         while running.len() < parallel {

@@ -214,3 +214,54 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
     }
     out
 }
+
+/// Ctrl-C stops a grid once the runs in flight end: exit 130, every run it finished in
+/// `runs.csv` with both methods, and the same folder resumes from them.
+#[test]
+fn an_interrupted_grid_keeps_its_finished_runs_and_resumes() {
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sweeps/figure1-game.toml");
+    let run = Run::new(&std::fs::read_to_string(file).unwrap());
+    // One cell and more runs than the test could wait for: only the interrupt ends it.
+    let sets = |runs: u32| -> Vec<String> {
+        let kvs = ["grid.agents=[2]", "grid.p=[4]", "grid.size=64", "grid.eval_size=32", "grid.hidden=8"];
+        let mut args: Vec<String> = kvs.iter().map(|kv| kv.to_string()).collect();
+        args.extend(
+            ["grid.max_steps=50", "grid.eval_every=5", "grid.patience=100", "grid.parallel=2"]
+                .map(String::from),
+        );
+        args.push(format!("grid.runs={runs}"));
+        args.into_iter().flat_map(|kv| ["--set".to_string(), kv]).collect()
+    };
+    let csv = run.out().join("runs.csv");
+    let rows = || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count().saturating_sub(1));
+    let args = sets(100_000);
+    let child = run.spawn("sweep", &args.iter().map(String::as_str).collect::<Vec<_>>());
+    wait_until(LIMIT, "two finished runs", || rows() >= 4);
+    kill(child.id(), libc::SIGINT);
+    let stopped = wait_output(child, LIMIT);
+    let log = String::from_utf8_lossy(&stopped.stderr);
+    assert_eq!(stopped.status.code(), Some(130), "{log}");
+    assert!(log.contains("grid: interrupted after") && log.contains("the same command resumes"), "{log}");
+
+    // Runs are taken in order and the ones in flight finish: runs 0..d, each with both methods.
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut seen: Vec<(u32, String)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[3].parse().unwrap(), f[2].to_string())
+        })
+        .collect();
+    seen.sort();
+    let d = seen.len() as u32 / 2;
+    let expected: Vec<(u32, String)> =
+        (0..d).flat_map(|r| ["fit", "scratch"].map(|m| (r, m.to_string()))).collect();
+    assert_eq!(seen, expected, "{text}");
+
+    let resumed = run.run("sweep", &sets(d + 1).iter().map(String::as_str).collect::<Vec<_>>(), LIMIT);
+    assert_success(&resumed);
+    let log = String::from_utf8_lossy(&resumed.stderr);
+    assert!(log.contains(&format!("({d} runs done before)")), "{log}");
+    assert_eq!(rows(), 2 * (d as usize + 1), "{}", std::fs::read_to_string(&csv).unwrap());
+}
