@@ -223,14 +223,14 @@ fn an_interrupted_grid_keeps_its_finished_runs_and_resumes() {
     let run = Run::new(&std::fs::read_to_string(file).unwrap());
     // One cell and more runs than the test could wait for: only the interrupt ends it.
     let sets = |runs: u32| -> Vec<String> {
+        let runs = format!("grid.runs={runs}");
         let kvs = ["grid.agents=[2]", "grid.p=[4]", "grid.size=64", "grid.eval_size=32", "grid.hidden=8"];
-        let mut args: Vec<String> = kvs.iter().map(|kv| kv.to_string()).collect();
-        args.extend(
-            ["grid.max_steps=50", "grid.eval_every=5", "grid.patience=100", "grid.parallel=2"]
-                .map(String::from),
-        );
-        args.push(format!("grid.runs={runs}"));
-        args.into_iter().flat_map(|kv| ["--set".to_string(), kv]).collect()
+        let steps = ["grid.max_steps=50", "grid.eval_every=5", "grid.patience=100", "grid.parallel=2"];
+        kvs.into_iter()
+            .chain(steps)
+            .chain([runs.as_str()])
+            .flat_map(|kv| ["--set".to_string(), kv.to_string()])
+            .collect()
     };
     let csv = run.out().join("runs.csv");
     let rows = || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count().saturating_sub(1));
