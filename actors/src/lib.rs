@@ -16,8 +16,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 pub mod learned;
 
-use offcomm_envs::{make_source, try_run_episode, Env, Source};
-use offcomm_settings::{topics, Config};
+use offcomm_envs::{make_source, try_run_episode, Env, RandomSource, Source};
+use offcomm_settings::{topics, Config, RandomWeights};
 use offcomm_transport::{Publisher, Transport};
 use offcomm_wire::{AckStatus, Acks, Control, Message};
 
@@ -182,6 +182,9 @@ pub fn build_source(cfg: &Config, name: &str) -> Result<Box<dyn Source>> {
         let spec = cfg.env.build()?.spec();
         return Ok(Box::new(learned::LearnedSource::new(&weights, &spec, MEDIUM)?));
     }
+    if name == "random" && cfg.collect.random_weights == RandomWeights::Collection {
+        return Ok(Box::new(RandomSource::fixed(cfg.collect.seed)));
+    }
     Ok(make_source(name, &cfg.env)?)
 }
 
@@ -203,6 +206,40 @@ mod tests {
             all.sort();
             assert_eq!(all, (0..23).collect::<Vec<_>>());
         }
+    }
+
+    /// What the `random` source of a config with `random_weights` sends for one observation,
+    /// in an episode of seed 1 and one of seed 2.
+    fn random_messages(random_weights: &str) -> [Vec<f32>; 2] {
+        let dir = std::env::temp_dir();
+        let path = dir.join(format!("offcomm-random-{random_weights}-{}.toml", std::process::id()));
+        let text = format!(
+            "[env]\nname = \"room\"\n[collect]\nsources = [\"random\"]\nseed = 3\nrandom_weights = \"{random_weights}\"\n"
+        );
+        std::fs::write(&path, text).unwrap();
+        let cfg = Config::load(&path, &[], Some(&dir)).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        let mut env = cfg.env.build().unwrap();
+        let spec = env.spec();
+        let mut obs = vec![0.0; (spec.n_agents * spec.obs_dim) as usize];
+        env.reset(7);
+        env.obs(&mut obs);
+        let mut source = build_source(&cfg, "random").unwrap();
+        [1, 2].map(|seed| {
+            source.begin(&spec, seed);
+            let mut sent = vec![0.0; (spec.n_agents * spec.n_agents * spec.comm_dim) as usize];
+            source.communicate(&obs, &mut sent);
+            sent
+        })
+    }
+
+    #[test]
+    fn random_weights_setting_picks_the_random_networks() {
+        let [e1, e2] = random_messages("episode");
+        assert_ne!(e1, e2, "each episode draws its own networks");
+        let [c1, c2] = random_messages("collection");
+        assert_eq!(c1, c2, "one network for the collection");
+        assert_ne!(c1, e1);
     }
 
     #[test]

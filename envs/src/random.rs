@@ -8,7 +8,9 @@
 //! - Weights and biases are drawn as PyTorch's `nn.Linear` initialises them,
 //!   `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`, afresh at every [`Source::begin`] from the episode
 //!   seed (ChaCha8 stream 1), so each episode has its own network and the same seed gives the
-//!   same episode; action sampling uses stream 2 of the same seed.
+//!   same episode; action sampling uses stream 2 of the same seed. [`RandomSource::fixed`]
+//!   instead draws one set of weights from a seed of its own and keeps it for every episode
+//!   (one randomly initialised policy collecting a whole dataset).
 
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -99,6 +101,8 @@ pub struct RandomSource {
     comm: Vec<Mlp>,
     policy: Vec<Mlp>,
     rng: ChaCha8Rng,
+    /// `Some(seed)`: the weights of every episode are drawn from this seed, not the episode's.
+    weights_seed: Option<u64>,
     hidden: Vec<f32>,
     input: Vec<f32>,
     logits: Vec<f32>,
@@ -111,17 +115,27 @@ impl Default for RandomSource {
 }
 
 impl RandomSource {
-    /// Networks are sized and drawn at the first [`Source::begin`].
+    /// Networks are sized at the first [`Source::begin`] and drawn afresh at each.
     pub fn new() -> RandomSource {
         RandomSource {
             dims: Dims::default(),
             comm: Vec::new(),
             policy: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(0),
+            weights_seed: None,
             hidden: vec![0.0; HIDDEN],
             input: Vec::new(),
             logits: Vec::new(),
         }
+    }
+}
+
+impl RandomSource {
+    /// The same networks in every episode, drawn from `weights_seed` (an environment of other
+    /// sizes gets networks of its sizes from the same seed); actions are still sampled from the
+    /// episode's seed.
+    pub fn fixed(weights_seed: u64) -> RandomSource {
+        RandomSource { weights_seed: Some(weights_seed), ..RandomSource::new() }
     }
 }
 
@@ -137,7 +151,8 @@ impl Source for RandomSource {
             comm: spec.comm_dim as usize,
             actions: spec.n_actions as usize,
         };
-        if d != self.dims {
+        let resized = d != self.dims;
+        if resized {
             self.dims = d;
             let nc = d.n * d.comm;
             self.comm = (0..d.n).map(|_| Mlp::new(d.obs, HIDDEN, nc)).collect();
@@ -145,11 +160,13 @@ impl Source for RandomSource {
             self.input = vec![0.0; d.obs + nc];
             self.logits = vec![0.0; d.actions];
         }
-        let mut weights = ChaCha8Rng::seed_from_u64(seed);
-        weights.set_stream(1);
-        for (c, p) in self.comm.iter_mut().zip(&mut self.policy) {
-            c.init(&mut weights);
-            p.init(&mut weights);
+        if resized || self.weights_seed.is_none() {
+            let mut weights = ChaCha8Rng::seed_from_u64(self.weights_seed.unwrap_or(seed));
+            weights.set_stream(1);
+            for (c, p) in self.comm.iter_mut().zip(&mut self.policy) {
+                c.init(&mut weights);
+                p.init(&mut weights);
+            }
         }
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.rng.set_stream(2);

@@ -73,6 +73,24 @@ pub struct CollectConfig {
     /// The policy file (`<run>/learner/policy.bin`) the `medium` source acts with.
     #[serde(default)]
     pub policy: Option<PathBuf>,
+    /// How the `random` source draws its networks' weights (see [`RandomWeights`]).
+    #[serde(default)]
+    pub random_weights: RandomWeights,
+}
+
+/// Whether the `random` source's networks are new in every episode or one for the collection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RandomWeights {
+    /// Every episode draws its own networks from its episode seed, so across episodes the
+    /// random messages of an observation average to zero.
+    #[default]
+    Episode,
+    /// One set of networks for every episode of the collection, drawn from `collect.seed`: one
+    /// randomly initialised policy collects them all, as the paper's random datasets were
+    /// ("collected at the first step of training"). Actions are still sampled from each
+    /// episode's seed.
+    Collection,
 }
 
 fn default_episodes() -> u64 {
@@ -84,7 +102,13 @@ fn default_sources() -> Vec<String> {
 
 impl Default for CollectConfig {
     fn default() -> Self {
-        CollectConfig { episodes: default_episodes(), sources: default_sources(), seed: 0, policy: None }
+        CollectConfig {
+            episodes: default_episodes(),
+            sources: default_sources(),
+            seed: 0,
+            policy: None,
+            random_weights: RandomWeights::Episode,
+        }
     }
 }
 

@@ -1,8 +1,8 @@
 //! Behaviour sources: the expert's protocols and success, the random source, names.
 
 use offcomm_envs::{
-    make_source, run_episode, source_names, Env, EnvConfig, EnvError, Protocol, RoomConfig, RoomExpert,
-    Source,
+    make_source, run_episode, source_names, Env, EnvConfig, EnvError, Protocol, RandomSource, RoomConfig,
+    RoomExpert, Source,
 };
 
 use crate::room;
@@ -185,4 +185,42 @@ fn without_messages_the_expert_is_slower_and_misses_goals_only_under_a_short_lim
         assert!(silent_len > expert_len + 1.0, "limit {limit}: searching takes longer");
         assert!(silent_share.contains(&(silent_ret / expert_ret)), "limit {limit}: {silent_ret}");
     }
+}
+
+/// The random source's messages for one observation after `begin` with each of `seeds`.
+fn random_messages(source: &mut RandomSource, seeds: &[u64]) -> Vec<Vec<f32>> {
+    let mut env = room(4, 4, 3);
+    let spec = env.spec();
+    let mut obs = vec![0.0; 4 * spec.obs_dim as usize];
+    env.reset(7);
+    env.obs(&mut obs);
+    seeds
+        .iter()
+        .map(|&seed| {
+            source.begin(&spec, seed);
+            let mut sent = vec![f32::NAN; (4 * 4 * spec.comm_dim) as usize];
+            source.communicate(&obs, &mut sent);
+            sent
+        })
+        .collect()
+}
+
+#[test]
+fn random_networks_are_new_each_episode_unless_fixed() {
+    let fresh = random_messages(&mut RandomSource::new(), &[1, 2, 1]);
+    assert_ne!(fresh[0], fresh[1], "two episode seeds, two networks");
+    assert_eq!(fresh[0], fresh[2], "the same seed, the same network");
+    let fixed = random_messages(&mut RandomSource::fixed(9), &[1, 2, 3]);
+    assert!(fixed.iter().all(|m| *m == fixed[0]), "one network whatever the episode seed");
+    assert!(fixed[0].iter().all(|v| v.is_finite() && *v != 0.0));
+    assert_ne!(fixed[0], random_messages(&mut RandomSource::fixed(10), &[1])[0]);
+
+    // A fixed network still samples each episode's actions from that episode's seed.
+    let cfg = EnvConfig::Room(RoomConfig::default());
+    let actions = |seed| {
+        let mut env = cfg.build().unwrap();
+        run_episode(env.as_mut(), &mut RandomSource::fixed(9), seed, 0, 0).actions
+    };
+    assert_ne!(actions(1), actions(2));
+    assert_eq!(actions(1), actions(1));
 }
