@@ -128,9 +128,7 @@ impl RandomSource {
             logits: Vec::new(),
         }
     }
-}
 
-impl RandomSource {
     /// The same networks in every episode, drawn from `weights_seed` (an environment of other
     /// sizes gets networks of its sizes from the same seed); actions are still sampled from the
     /// episode's seed.

@@ -87,9 +87,8 @@ pub enum RandomWeights {
     #[default]
     Episode,
     /// One set of networks for every episode of the collection, drawn from `collect.seed`: one
-    /// randomly initialised policy collects them all, as the paper's random datasets were
-    /// ("collected at the first step of training"). Actions are still sampled from each
-    /// episode's seed.
+    /// randomly initialised policy collects them all, as the paper describes its random
+    /// datasets (appendix D.2). Actions are still sampled from each episode's seed.
     Collection,
 }
 
@@ -107,7 +106,7 @@ impl Default for CollectConfig {
             sources: default_sources(),
             seed: 0,
             policy: None,
-            random_weights: RandomWeights::Episode,
+            random_weights: RandomWeights::default(),
         }
     }
 }
