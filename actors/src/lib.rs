@@ -211,14 +211,13 @@ mod tests {
     /// What the `random` source of a config with `random_weights` sends for one observation,
     /// in an episode of seed 1 and one of seed 2.
     fn random_messages(random_weights: &str) -> [Vec<f32>; 2] {
-        let dir = std::env::temp_dir();
-        let path = dir.join(format!("offcomm-random-{random_weights}-{}.toml", std::process::id()));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("random.toml");
         let text = format!(
             "[env]\nname = \"room\"\n[collect]\nsources = [\"random\"]\nseed = 3\nrandom_weights = \"{random_weights}\"\n"
         );
         std::fs::write(&path, text).unwrap();
-        let cfg = Config::load(&path, &[], Some(&dir)).unwrap();
-        std::fs::remove_file(&path).unwrap();
+        let cfg = Config::load(&path, &[], Some(dir.path())).unwrap();
         let mut env = cfg.env.build().unwrap();
         let spec = env.spec();
         let mut obs = vec![0.0; (spec.n_agents * spec.obs_dim) as usize];

@@ -33,6 +33,7 @@ fn unknown_and_bad_keys_name_the_key_and_the_file() {
     check_err(ROOM, &["actors.count=\"many\""], &["actors.count", "auto"]);
     check_err(ROOM, &["actors.count=0"], &["actors.count"]);
     check_err(ROOM, &["collect.sources=[\"oracle\"]"], &["collect.sources", "oracle"]);
+    check_err(ROOM, &["collect.random_weights=\"batch\""], &["random_weights", "batch"]);
     check_err(ROOM, &["learner.rl_sources=[\"expert1\", \"expert1\"]"], &["rl_sources", "distinct"]);
     check_err("[env]\nname = \"chess\"\n", &[], &["env", "chess"]);
     check_err("[env\n", &[], &["exp.toml", "TOML"]);
