@@ -100,6 +100,15 @@ pub enum Command {
         /// `prepare` entry then runs only if one of them collects with its policy.
         #[arg(long, value_delimiter = ',')]
         datasets: Option<Vec<String>>,
+        /// Only these methods of the sweep's, by name, e.g. --methods MHCI,scratch.
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        /// Train finished runs on to a longer budget: a run that finished as this sweep would
+        /// train it but for fewer `learner.steps` (e.g. --set learner.steps=6000 after 3000)
+        /// resumes from its checkpoint. Without it such a run stops the sweep; a finished run
+        /// that differs in any other setting always does.
+        #[arg(long)]
+        extend: bool,
         /// Another sweep's output folder whose finished runs are copied instead of trained
         /// again, where a run's resolved config (but for its folders) and dataset episodes
         /// are this sweep's; adds to the sweep file's `reuse`. Repeatable.

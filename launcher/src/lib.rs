@@ -110,26 +110,33 @@ pub fn run(cli: Cli) -> Result<i32> {
             print!("{}", report::report(&runs)?);
             Ok(0)
         }
-        Command::Sweep { file, out, sets, prepare_sets, seeds, datasets, reuse } => {
+        Command::Sweep { file, out, sets, prepare_sets, seeds, datasets, methods, reuse, extend } => {
             if grid::is_grid(&file) {
-                if seeds.is_some() || datasets.is_some() || !prepare_sets.is_empty() || !reuse.is_empty() {
+                if seeds.is_some()
+                    || datasets.is_some()
+                    || methods.is_some()
+                    || !prepare_sets.is_empty()
+                    || !reuse.is_empty()
+                    || extend
+                {
                     bail!(
-                        "{}: a grid has cells and runs, not seeds, datasets, prepare runs or runs to reuse: use \
-                         --set grid.runs=N or --set 'grid.agents=[...]'",
+                        "{}: a grid has cells and runs, not seeds, datasets, methods, prepare runs, runs to \
+                         reuse or extend: use --set grid.runs=N or --set 'grid.agents=[...]'",
                         file.display()
                     );
                 }
                 grid::run(&file, out.as_deref(), &sets)
             } else {
-                sweep::run(
-                    &file,
-                    out.as_deref(),
-                    &sets,
-                    &prepare_sets,
-                    seeds.as_deref(),
-                    datasets.as_deref(),
-                    &reuse,
-                )
+                let options = sweep::Options {
+                    extra: &sets,
+                    prepare_extra: &prepare_sets,
+                    seeds: seeds.as_deref(),
+                    datasets: datasets.as_deref(),
+                    methods: methods.as_deref(),
+                    reuse: &reuse,
+                    extend,
+                };
+                sweep::run(&file, out.as_deref(), &options)
             }
         }
     }

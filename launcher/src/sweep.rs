@@ -31,13 +31,19 @@
 //! Each dataset is collected once into `<out>/datasets/<name>/` and served read-only (a
 //! mixture over it) to every run that trains on it, so concurrent runs share it safely. Run
 //! (dataset, method, seed) trains into `<out>/<dataset>/<method>/seed<seed>/` with its label in
-//! `run.json`; a finished run leaves `done` and is never redone; an interrupted one resumes
-//! from its checkpoint the next time. `offcomm report <out>` makes the tables.
+//! `run.json`; a finished run leaves `done` and is not redone; an interrupted one resumes from
+//! its checkpoint the next time. `offcomm report <out>` makes the tables.
 //!
-//! `--seeds` and `--datasets` run part of a sweep into the same folder (the rest can follow
-//! later, nothing is redone; `--seeds` may also name seeds the file does not list, to add
-//! seeds to a finished sweep); with `--datasets`, a prepare entry runs only if one of the kept
-//! datasets collects with the policy it trains (`collect.policy` is its `learner/policy.bin`).
+//! A finished run is passed over only if its resolved config, folders aside, is the one the
+//! sweep would train it with ([`Finished`]); otherwise the sweep stops and lists the keys that
+//! differ. The one difference it may act on is a longer budget: with `--extend`, a run that
+//! finished with fewer `learner.steps` resumes from its checkpoint to the new budget.
+//!
+//! `--seeds`, `--datasets` and `--methods` run part of a sweep into the same folder (the rest
+//! can follow later, nothing is redone; `--seeds` may also name seeds the file does not list,
+//! to add seeds to a finished sweep); with `--datasets`, a prepare entry runs only if one of
+//! the kept datasets collects with the policy it trains (`collect.policy` is its
+//! `learner/policy.bin`).
 //!
 //! A prepare run is shared by every sweep whose datasets collect with its policy (it trains in
 //! `runs/<config stem>/`), so it takes only `--prepare-set`: `--set learner.steps=6000` lengthens
@@ -196,6 +202,16 @@ fn prepare_run(p: &Prepare, prepare_extra: &[String]) -> Result<(offcomm_setting
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
 /// (resolved with `--prepare-set`) whose policy one of them collects with (`collect.policy`,
 /// after the overrides its collection gets: [`collection_sets`]).
+/// Keeps the methods named in `only` (an unknown name is an error).
+fn only_methods(s: &mut Sweep, only: &[String]) -> Result<()> {
+    let known: Vec<&str> = s.methods.iter().map(|m| m.name.as_str()).collect();
+    if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
+        bail!("no method `{bad}` in the sweep; it has {}", known.join(", "));
+    }
+    s.methods.retain(|m| only.contains(&m.name));
+    Ok(())
+}
+
 fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra: &[String]) -> Result<()> {
     let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
     if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
@@ -230,16 +246,53 @@ fn same_as_prepared(want: &offcomm_settings::Config) -> Result<()> {
     if had == *want {
         return Ok(());
     }
-    let (had, want) = (flat(&had.to_toml()), flat(&want.to_toml()));
-    let mut diff: Vec<String> =
-        had.iter().filter(|l| !want.contains(l)).map(|l| format!("  there: {l}")).collect();
-    diff.extend(want.iter().filter(|l| !had.contains(l)).map(|l| format!("  this sweep: {l}")));
     bail!(
         "{} was prepared with other settings than this sweep's:\n{}\nremove that folder to prepare it \
          again with this sweep's, or pass the --prepare-set it was made with",
         written.parent().unwrap_or(&written).display(),
-        diff.join("\n")
+        differences(&had, want).join("\n")
     )
+}
+
+/// The keys in which `had` (written there) and `want` (this sweep's) differ, one line each:
+/// `  there: learner.steps = 3000`, then `  this sweep: learner.steps = 6000`.
+fn differences(had: &offcomm_settings::Config, want: &offcomm_settings::Config) -> Vec<String> {
+    let (had, want) = (flat(&had.to_toml()), flat(&want.to_toml()));
+    let mut diff: Vec<String> =
+        had.iter().filter(|l| !want.contains(l)).map(|l| format!("  there: {l}")).collect();
+    diff.extend(want.iter().filter(|l| !had.contains(l)).map(|l| format!("  this sweep: {l}")));
+    diff
+}
+
+/// How a finished run's resolved config (`<dir>/config.toml`) stands to the one this sweep
+/// would train it with, folders aside ([`offcomm_settings::Config::without_places`]: a sweep
+/// folder may have been moved or copied).
+#[derive(Debug, PartialEq)]
+enum Finished {
+    /// Trained as this sweep would: nothing to do.
+    Same,
+    /// Trained as this sweep would but for a shorter budget (`learner.steps`, given): its
+    /// checkpoint is where a longer run would be at that step, so `--extend` trains it on.
+    Shorter(u64),
+    /// Trained otherwise: these keys differ ([`differences`]).
+    Other(Vec<String>),
+}
+
+fn finished_as(dir: &Path, want: &offcomm_settings::Config) -> Result<Finished> {
+    let written = dir.join("config.toml");
+    let had = offcomm_settings::Config::load(&written, &[], None)
+        .with_context(|| format!("reading {}, the config this finished run trained with", written.display()))?
+        .without_places();
+    let want = want.without_places();
+    if had == want {
+        return Ok(Finished::Same);
+    }
+    let mut longer = had.clone();
+    longer.learner.steps = want.learner.steps;
+    if longer == want && had.learner.steps < want.learner.steps {
+        return Ok(Finished::Shorter(had.learner.steps));
+    }
+    Ok(Finished::Other(differences(&had, &want)))
 }
 
 /// The lines of a TOML document as `table.key = value` (for listing differences).
@@ -260,6 +313,8 @@ struct Job {
     label: RunLabel,
     dir: PathBuf,
     args: Vec<String>,
+    /// A finished run trained on to a longer budget: its `done` goes when it starts.
+    extends: bool,
 }
 
 struct Running {
@@ -284,24 +339,37 @@ fn pick_seeds(these: &[u64]) -> Result<Vec<u64>> {
     Ok(seeds)
 }
 
+/// The command line's choices for one sweep (`offcomm sweep --help`).
+#[derive(Debug, Default)]
+pub struct Options<'a> {
+    /// `--set`: after the file's overrides, in every collection and training run.
+    pub extra: &'a [String],
+    /// `--prepare-set`: the prepare runs' overrides.
+    pub prepare_extra: &'a [String],
+    /// `--seeds`, `--datasets`, `--methods`: part of the sweep (or seeds the file lacks).
+    pub seeds: Option<&'a [u64]>,
+    pub datasets: Option<&'a [String]>,
+    pub methods: Option<&'a [String]>,
+    /// `--reuse`: added to the file's `reuse`.
+    pub reuse: &'a [PathBuf],
+    /// `--extend`: finished runs with a shorter `learner.steps` train on from their checkpoints.
+    pub extend: bool,
+}
+
 /// Runs the sweep; returns the exit code (0 done, 130 interrupted).
-pub fn run(
-    path: &Path,
-    out: Option<&Path>,
-    extra: &[String],
-    prepare_extra: &[String],
-    seeds: Option<&[u64]>,
-    datasets: Option<&[String]>,
-    reuse: &[PathBuf],
-) -> Result<i32> {
+pub fn run(path: &Path, out: Option<&Path>, o: &Options) -> Result<i32> {
+    let (extra, prepare_extra) = (o.extra, o.prepare_extra);
     let stop = signals::install();
     let (mut s, out) = load(path, out)?;
-    s.reuse.extend(reuse.iter().cloned());
-    if let Some(these) = seeds {
+    s.reuse.extend(o.reuse.iter().cloned());
+    if let Some(these) = o.seeds {
         s.seeds = pick_seeds(these)?;
     }
-    if let Some(only) = datasets {
+    if let Some(only) = o.datasets {
         only_datasets(&mut s, only, extra, prepare_extra)?;
+    }
+    if let Some(only) = o.methods {
+        only_methods(&mut s, only)?;
     }
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::copy(path, out.join("sweep.toml")).context("copying the sweep file beside its outputs")?;
@@ -379,20 +447,43 @@ pub fn run(
 
     let mut reusable = Reusable::scan(&s.reuse, &out)?;
     let mut todo = VecDeque::new();
-    let (mut skipped, mut reused) = (0, 0);
+    let (mut skipped, mut reused, mut extended) = (0, 0, 0);
+    let mut shorter = Vec::new();
     for (d, mix) in s.datasets.iter().zip(&served) {
         for m in &s.methods {
             for &seed in &s.seeds {
                 let dir = out.join(&d.name).join(&m.name).join(format!("seed{seed}"));
-                if dir.join("done").exists() {
-                    skipped += 1;
-                    continue;
-                }
                 let label = RunLabel { dataset: d.name.clone(), method: m.name.clone(), seed };
                 let sets = train_sets(&s, d, m, seed, mix, extra);
-                if !reusable.is_empty() {
-                    let want = offcomm_settings::Config::load(&d.config, &sets, Some(&dir))
-                        .with_context(|| format!("resolving the config of {}", dir.display()))?;
+                let want = offcomm_settings::Config::load(&d.config, &sets, Some(&dir))
+                    .with_context(|| format!("resolving the config of {}", dir.display()))?;
+                let mut extends = false;
+                if dir.join("done").exists() {
+                    match finished_as(&dir, &want)? {
+                        Finished::Same => {
+                            skipped += 1;
+                            continue;
+                        }
+                        Finished::Shorter(had) if o.extend => {
+                            eprintln!(
+                                "sweep: extending {} / {} / seed {seed} from {had} to {} steps",
+                                d.name, m.name, want.learner.steps
+                            );
+                            extended += 1;
+                            extends = true;
+                        }
+                        Finished::Shorter(had) => {
+                            shorter.push(format!("{} ({had} steps)", dir.display()));
+                            continue;
+                        }
+                        Finished::Other(diff) => bail!(
+                            "{} finished with other settings than this sweep's:\n{}\nremove that run \
+                             folder to train it again with this sweep's, or give the sweep another --out",
+                            dir.display(),
+                            diff.join("\n")
+                        ),
+                    }
+                } else if !reusable.is_empty() {
                     if let Some(from) = reusable.find(&want, mix) {
                         copy_run(&from, &dir, &want, &label)?;
                         reused += 1;
@@ -415,15 +506,24 @@ pub fn run(
                     ],
                     &sets,
                 );
-                todo.push_back(Job { label, dir, args });
+                todo.push_back(Job { label, dir, args, extends });
             }
         }
+    }
+    if let Some(first) = shorter.first() {
+        bail!(
+            "{} finished runs trained fewer steps than this sweep's learner.steps, e.g. {first}: pass \
+             --extend to train them on from their checkpoints (the curve goes on as one longer run's \
+             would), or give the sweep another --out",
+            shorter.len()
+        );
     }
     let total = todo.len() + skipped + reused;
     let parallel = s.parallel.unwrap_or_else(|| (crate::cores() / 2).max(1)).max(1);
     let copied = if reused > 0 { format!(", {reused} reused") } else { String::new() };
+    let longer = if extended > 0 { format!(", {extended} to extend") } else { String::new() };
     eprintln!(
-        "sweep: {total} runs ({skipped} done before{copied}), {parallel} at a time, in {}",
+        "sweep: {total} runs ({skipped} done before{copied}{longer}), {parallel} at a time, in {}",
         out.display()
     );
     let started = Instant::now();
@@ -448,6 +548,9 @@ pub fn run(
         while running.len() < parallel {
             let Some(job) = todo.pop_front() else { break };
             std::fs::create_dir_all(&job.dir)?;
+            if job.extends {
+                std::fs::remove_file(job.dir.join("done"))?;
+            }
             std::fs::write(job.dir.join("run.json"), serde_json::to_vec_pretty(&job.label)?)?;
             let log = std::fs::File::create(job.dir.join("log.txt"))?;
             let child = Command::new(&exe)
@@ -710,6 +813,29 @@ mod tests {
         // Nothing prepared there: an error that names the file, not a panic.
         std::fs::remove_file(dir.path().join("config.toml")).unwrap();
         let e = format!("{:#}", same_as_prepared(&load(&[])).unwrap_err());
+        assert!(e.contains("config.toml"), "{e}");
+    }
+
+    #[test]
+    fn a_finished_run_is_the_same_wherever_its_folder_and_only_longer_budgets_extend_it() {
+        let (dir, moved) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/room-expert-expert.toml");
+        let load = |sets: &[&str], out: &Path| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            Config::load(&file, &sets, Some(out)).unwrap()
+        };
+        load(&["learner.steps=3000", "dataset.dir=\"a/served\""], dir.path()).write_resolved().unwrap();
+        let as_now = |sets: &[&str]| finished_as(dir.path(), &load(sets, moved.path())).unwrap();
+        assert_eq!(as_now(&["learner.steps=3000", "dataset.dir=\"b/served\""]), Finished::Same);
+        assert_eq!(as_now(&["learner.steps=6000"]), Finished::Shorter(3000));
+        // A shorter budget does not cut a run back, and a longer one with another change is
+        // not an extension.
+        let Finished::Other(diff) = as_now(&["learner.steps=1000"]) else { panic!("shorter budget") };
+        assert_eq!(diff, ["  there: learner.steps = 3000", "  this sweep: learner.steps = 1000"]);
+        let Finished::Other(diff) = as_now(&["learner.steps=6000", "learner.seed=2"]) else { panic!("seed") };
+        assert!(diff.contains(&"  this sweep: learner.seed = 2".to_string()), "{diff:?}");
+        std::fs::remove_file(dir.path().join("config.toml")).unwrap();
+        let e = format!("{:#}", finished_as(dir.path(), &load(&[], moved.path())).unwrap_err());
         assert!(e.contains("config.toml"), "{e}");
     }
 

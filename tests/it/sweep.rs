@@ -144,15 +144,86 @@ fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
     assert_no_leftovers(cwd.path());
 }
 
+/// A finished run is passed over only with the settings it trained with. A longer
+/// `learner.steps` stops the sweep unless `--extend`, which trains the run on from its checkpoint
+/// into the curve one longer run has; any other difference stops it with the keys that differ.
+/// `--methods` runs part of the sweep.
+#[test]
+fn a_finished_run_is_extended_only_when_asked_and_then_is_one_longer_run() {
+    let cwd = tempfile::tempdir().unwrap();
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/room-expert-expert.toml");
+    let mut text = format!(
+        "[sweep]\nseeds = [1]\nparallel = 2\n[[sweep.datasets]]\nname = \"EE\"\nconfig = \"{}\"\n",
+        config.display()
+    );
+    for m in ["mhci", "imitation"] {
+        text += &format!("[[sweep.methods]]\nname = \"{m}\"\nset = [\"learner.method=\\\"{m}\\\"\"]\n");
+    }
+    let file = cwd.path().join("ee.toml");
+    std::fs::write(&file, text).unwrap();
+    let sweep = |out: &str, more: &[&str]| {
+        let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
+        for kv in TINY {
+            args.extend(["--set".to_string(), kv.to_string()]);
+        }
+        args.extend(["--methods", "mhci"].iter().chain(more).map(|a| a.to_string()));
+        let o = offcomm(cwd.path(), &args);
+        (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let run = |out: &str, method: &str| cwd.path().join(out).join("EE").join(method).join("seed1");
+    let (ok, log) = sweep("short", &[]);
+    assert!(ok && run("short", "mhci").join("done").exists(), "{log}");
+    assert!(!run("short", "imitation").exists(), "--methods mhci trained imitation: {log}");
+    let (ok, log) = sweep("short", &["--methods", "nope"]);
+    assert!(!ok && log.contains("no method `nope` in the sweep; it has mhci, imitation"), "{log}");
+
+    let (ok, log) = sweep("short", &["--set", "learner.steps=8"]);
+    assert!(!ok && log.contains("(4 steps): pass --extend"), "{log}");
+    let (ok, log) = sweep("short", &["--set", "learner.batch_size=8"]);
+    assert!(
+        !ok && log.contains("finished with other settings")
+            && log.contains("there: learner.batch_size = 4")
+            && log.contains("this sweep: learner.batch_size = 8"),
+        "{log}"
+    );
+    assert!(run("short", "mhci").join("done").exists(), "a refused sweep touched the run");
+
+    let (ok, log) = sweep("short", &["--set", "learner.steps=8", "--extend"]);
+    assert!(ok && log.contains("extending EE / mhci / seed 1 from 4 to 8 steps"), "{log}");
+    assert!(
+        log.contains("(0 done before, 1 to extend)") && run("short", "mhci").join("done").exists(),
+        "{log}"
+    );
+    let (ok, log) = sweep("short", &["--set", "learner.steps=8", "--extend"]);
+    assert!(ok && log.contains("(1 done before)"), "{log}");
+    // The extended run is the run that trains 8 steps in one go, row for row; its training log
+    // also keeps the row of step 4, where the shorter budget ended (a run logs its last step).
+    let (ok, log) = sweep("long", &["--set", "learner.steps=8"]);
+    assert!(ok, "{log}");
+    let read =
+        |out: &str, csv: &str| std::fs::read_to_string(run(out, "mhci").join("learner").join(csv)).unwrap();
+    assert_eq!(read("short", "eval.csv"), read("long", "eval.csv"));
+    let short = read("short", "train.csv");
+    let kept: Vec<&str> = short.lines().filter(|l| !l.starts_with("4,")).collect();
+    assert_eq!(kept.len() + 1, short.lines().count(), "{short}");
+    assert_eq!(kept, read("long", "train.csv").lines().collect::<Vec<_>>());
+    assert_no_leftovers(cwd.path());
+}
+
 /// A grid file has no seeds, datasets, prepare runs or runs to reuse: each of those options is
 /// refused with a message, before anything runs.
 #[test]
 fn a_grid_refuses_the_options_of_a_sweep() {
     let cwd = tempfile::tempdir().unwrap();
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/sweeps/figure1-game.toml");
-    for option in
-        [["--seeds", "1"], ["--datasets", "x"], ["--prepare-set", "learner.steps=1"], ["--reuse", "x"]]
-    {
+    for option in [
+        &["--seeds", "1"][..],
+        &["--datasets", "x"],
+        &["--methods", "x"],
+        &["--prepare-set", "learner.steps=1"],
+        &["--reuse", "x"],
+        &["--extend"],
+    ] {
         let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), "g".into()];
         args.extend(option.iter().map(|s| s.to_string()));
         let o = offcomm(cwd.path(), &args);
