@@ -10,7 +10,8 @@
 //!
 //! The report (`report.md`, printed and written into every given folder) has the normalised
 //! scores as mean +- std over seeds per dataset and method, the paper's beside them where the
-//! paper has that cell, the head table of the methods that imitate (paper Table 5), and a
+//! paper has that cell (a cell whose seeds trained different `learner.steps`, as a partly
+//! extended sweep leaves, is marked and its budgets listed), the head table of the methods that imitate (paper Table 5), and a
 //! figure per dataset: the normalised evaluation score against training steps, mean +- std
 //! over seeds per method (`curves-<dataset>.png`).
 
@@ -199,8 +200,8 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     }
     let runs: Vec<Run> = found.iter().map(|d| load_run(d)).collect::<Result<_>>()?;
     let mut cache = Vec::new();
-    // dataset -> method -> per seed (normalised final score, normalised curve)
-    type Cell = Vec<(f64, Vec<(f64, f64)>)>;
+    // dataset -> method -> per seed (normalised final score, normalised curve, budget, seed)
+    type Cell = Vec<(f64, Vec<(f64, f64)>, u64, u64)>;
     let mut table: BTreeMap<String, BTreeMap<String, Cell>> = BTreeMap::new();
     let mut methods: Vec<String> = Vec::new();
     let mut skipped = Vec::new();
@@ -222,12 +223,12 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
         if !methods.contains(&r.label.method) {
             methods.push(r.label.method.clone());
         }
-        table
-            .entry(r.label.dataset.clone())
-            .or_default()
-            .entry(r.label.method.clone())
-            .or_default()
-            .push((norm(last), curve));
+        table.entry(r.label.dataset.clone()).or_default().entry(r.label.method.clone()).or_default().push((
+            norm(last),
+            curve,
+            r.cfg.learner.steps,
+            r.label.seed,
+        ));
     }
 
     let mut md = String::new();
@@ -242,6 +243,7 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     }
     writeln!(md)?;
     writeln!(md, "|---|{}", "---|".repeat(methods.len()))?;
+    let mut mixed = Vec::new();
     for (dataset, by_method) in &table {
         write!(md, "| {dataset} |")?;
         for m in &methods {
@@ -253,12 +255,24 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
                     if let Some((pm, ps)) = paper(dataset, m) {
                         write!(md, " [{pm:.1} +- {ps:.1}]")?;
                     }
+                    if let Some(budgets) = mixed_budgets(cell.iter().map(|c| (c.2, c.3))) {
+                        write!(md, " *")?;
+                        mixed.push(format!("{dataset} / {m}: {budgets}"));
+                    }
                     write!(md, " |")?;
                 }
                 None => write!(md, " |")?,
             }
         }
         writeln!(md)?;
+    }
+    if !mixed.is_empty() {
+        writeln!(
+            md,
+            "\n\\* Its seeds trained different budgets (`learner.steps`), so the cell mixes them and its \
+             curve stops at the shortest: {}",
+            mixed.join("; ")
+        )?;
     }
     if !skipped.is_empty() {
         writeln!(md, "\nNot evaluated yet (left out): {}", skipped.join(", "))?;
@@ -362,14 +376,40 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     Ok(md)
 }
 
+/// For the (budget, seed) pairs of one cell: `None` if they share one budget, else each budget
+/// with its seeds, e.g. `3000 steps (seeds 1, 2), 6000 steps (seed 3)`.
+fn mixed_budgets(runs: impl Iterator<Item = (u64, u64)>) -> Option<String> {
+    let mut by: BTreeMap<u64, Vec<u64>> = BTreeMap::new();
+    for (steps, seed) in runs {
+        by.entry(steps).or_default().push(seed);
+    }
+    (by.len() > 1).then(|| {
+        let parts: Vec<String> = by
+            .into_iter()
+            .map(|(steps, mut seeds)| {
+                seeds.sort_unstable();
+                let list: Vec<String> = seeds.iter().map(u64::to_string).collect();
+                let word = if seeds.len() == 1 { "seed" } else { "seeds" };
+                format!("{steps} steps ({word} {})", list.join(", "))
+            })
+            .collect();
+        parts.join(", ")
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// A run folder as `offcomm sweep` leaves it, evaluated at `evaluated` of 4 steps.
     fn run(dir: &Path, seed: u64, evaluated: &[u64]) {
+        run_of(dir, seed, 4, evaluated)
+    }
+
+    /// The same with a budget of `steps`.
+    fn run_of(dir: &Path, seed: u64, steps: u64, evaluated: &[u64]) {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/room-expert-expert.toml");
-        let sets = ["learner.steps=4".to_string(), "eval.episodes=2".into()];
+        let sets = [format!("learner.steps={steps}"), "eval.episodes=2".into()];
         Config::load(&file, &sets, Some(dir)).unwrap().write_resolved().unwrap();
         let label = RunLabel { dataset: "Room-expert-expert".into(), method: "MHCI".into(), seed };
         std::fs::write(dir.join("run.json"), serde_json::to_vec(&label).unwrap()).unwrap();
@@ -392,5 +432,21 @@ mod tests {
         let note = md.lines().find(|l| l.starts_with("Not finished")).expect("a line for the unfinished run");
         assert!(note.contains(&format!("{} (step 2 of 4)", going.display())), "{note}");
         assert!(!note.contains(&done.display().to_string()), "{note}");
+        assert!(!md.contains("different budgets"), "{md}");
+    }
+
+    #[test]
+    fn a_cell_whose_seeds_trained_different_budgets_says_so() {
+        let out = tempfile::tempdir().unwrap();
+        run_of(&out.path().join("seed1"), 1, 4, &[2, 4]);
+        run_of(&out.path().join("seed2"), 2, 8, &[2, 4, 6, 8]);
+        run_of(&out.path().join("seed3"), 3, 4, &[2, 4]);
+        let md = report(&[out.path().to_path_buf()]).unwrap();
+        assert!(md.contains("(n = 3) [86.3 +- 5.8] * |"), "{md}");
+        let note = md.lines().find(|l| l.contains("different budgets")).expect("a note on the budgets");
+        assert!(
+            note.ends_with("Room-expert-expert / MHCI: 4 steps (seeds 1, 3), 8 steps (seed 2)"),
+            "{note}"
+        );
     }
 }
