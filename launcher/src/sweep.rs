@@ -202,21 +202,8 @@ fn prepare_run(p: &Prepare, prepare_extra: &[String]) -> Result<(offcomm_setting
 /// Keeps the datasets named in `only` (an unknown name is an error) and the prepare entries
 /// (resolved with `--prepare-set`) whose policy one of them collects with (`collect.policy`,
 /// after the overrides its collection gets: [`collection_sets`]).
-/// Keeps the methods named in `only` (an unknown name is an error).
-fn only_methods(s: &mut Sweep, only: &[String]) -> Result<()> {
-    let known: Vec<&str> = s.methods.iter().map(|m| m.name.as_str()).collect();
-    if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
-        bail!("no method `{bad}` in the sweep; it has {}", known.join(", "));
-    }
-    s.methods.retain(|m| only.contains(&m.name));
-    Ok(())
-}
-
 fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra: &[String]) -> Result<()> {
-    let known: Vec<&str> = s.datasets.iter().map(|d| d.name.as_str()).collect();
-    if let Some(bad) = only.iter().find(|n| !known.contains(&n.as_str())) {
-        bail!("no dataset `{bad}` in the sweep; it has {}", known.join(", "));
-    }
+    all_known("dataset", s.datasets.iter().map(|d| d.name.as_str()), only)?;
     s.datasets.retain(|d| only.contains(&d.name));
     let mut policies = Vec::new();
     for d in &s.datasets {
@@ -233,6 +220,22 @@ fn only_datasets(s: &mut Sweep, only: &[String], extra: &[String], prepare_extra
     }
     s.prepare = kept;
     Ok(())
+}
+
+/// Keeps the methods named in `only` (an unknown name is an error).
+fn only_methods(s: &mut Sweep, only: &[String]) -> Result<()> {
+    all_known("method", s.methods.iter().map(|m| m.name.as_str()), only)?;
+    s.methods.retain(|m| only.contains(&m.name));
+    Ok(())
+}
+
+/// An error naming the first of `only` that is not a `what` of the sweep, and the ones it has.
+fn all_known<'a>(what: &str, known: impl Iterator<Item = &'a str>, only: &[String]) -> Result<()> {
+    let known: Vec<&str> = known.collect();
+    match only.iter().find(|n| !known.contains(&n.as_str())) {
+        Some(bad) => bail!("no {what} `{bad}` in the sweep; it has {}", known.join(", ")),
+        None => Ok(()),
+    }
 }
 
 /// Checks that the run folder of `want` (a prepare entry's config with this sweep's
