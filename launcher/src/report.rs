@@ -11,9 +11,9 @@
 //! The report (`report.md`, printed and written into every given folder) has the normalised
 //! scores as mean +- std over seeds per dataset and method, the paper's beside them where the
 //! paper has that cell (a cell whose seeds trained different `learner.steps`, as a partly
-//! extended sweep leaves, is marked and its budgets listed), the head table of the methods that imitate (paper Table 5), and a
-//! figure per dataset: the normalised evaluation score against training steps, mean +- std
-//! over seeds per method (`curves-<dataset>.png`).
+//! extended sweep leaves, is marked and its budgets listed), the head table of the methods
+//! that imitate (paper Table 5), and a figure per dataset: the normalised evaluation score
+//! against training steps, mean +- std over seeds per method (`curves-<dataset>.png`).
 
 use std::collections::BTreeMap;
 use std::fmt::Write;

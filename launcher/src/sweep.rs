@@ -343,7 +343,7 @@ fn pick_seeds(these: &[u64]) -> Result<Vec<u64>> {
 }
 
 /// The command line's choices for one sweep (`offcomm sweep --help`).
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Options<'a> {
     /// `--set`: after the file's overrides, in every collection and training run.
     pub extra: &'a [String],

@@ -88,25 +88,30 @@ fn every_sweep_runs_tiny_resumes_and_reports() {
     }
 }
 
+/// Writes `<dir>/<name>.toml`: a sweep of one seed over config/room-expert-expert.toml (as
+/// dataset `EE`) with one method per name in `methods` (its `learner.method`), and the line
+/// `reuse` (may be empty) in its `[sweep]` table.
+fn ee_sweep(dir: &Path, name: &str, methods: &[&str], reuse: &str) -> PathBuf {
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/room-expert-expert.toml");
+    let mut text = format!(
+        "[sweep]\nseeds = [1]\nparallel = 2\n{reuse}\n[[sweep.datasets]]\nname = \"EE\"\nconfig = \"{}\"\n",
+        config.display()
+    );
+    for m in methods {
+        text += &format!("[[sweep.methods]]\nname = \"{m}\"\nset = [\"learner.method=\\\"{m}\\\"\"]\n");
+    }
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 /// A sweep whose file names another's folder in `reuse` copies the finished runs there that
 /// train as its own would (same resolved config but for folders, same episodes), trains the
 /// rest, and reuses nothing once a setting differs.
 #[test]
 fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
     let cwd = tempfile::tempdir().unwrap();
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/room-expert-expert.toml");
-    let sweep_file = |name: &str, methods: &[&str], reuse: &str| {
-        let mut text = format!(
-            "[sweep]\nseeds = [1]\nparallel = 2\n{reuse}\n[[sweep.datasets]]\nname = \"EE\"\nconfig = \"{}\"\n",
-            config.display()
-        );
-        for m in methods {
-            text += &format!("[[sweep.methods]]\nname = \"{m}\"\nset = [\"learner.method=\\\"{m}\\\"\"]\n");
-        }
-        let path = cwd.path().join(format!("{name}.toml"));
-        std::fs::write(&path, text).unwrap();
-        path
-    };
+    let sweep_file = |name: &str, methods: &[&str], reuse: &str| ee_sweep(cwd.path(), name, methods, reuse);
     let sweep = |file: &Path, out: &str, more: &[&str]| {
         let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
         for kv in TINY.iter().chain(more) {
@@ -151,16 +156,7 @@ fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
 #[test]
 fn a_finished_run_is_extended_only_when_asked_and_then_is_one_longer_run() {
     let cwd = tempfile::tempdir().unwrap();
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/room-expert-expert.toml");
-    let mut text = format!(
-        "[sweep]\nseeds = [1]\nparallel = 2\n[[sweep.datasets]]\nname = \"EE\"\nconfig = \"{}\"\n",
-        config.display()
-    );
-    for m in ["mhci", "imitation"] {
-        text += &format!("[[sweep.methods]]\nname = \"{m}\"\nset = [\"learner.method=\\\"{m}\\\"\"]\n");
-    }
-    let file = cwd.path().join("ee.toml");
-    std::fs::write(&file, text).unwrap();
+    let file = ee_sweep(cwd.path(), "ee", &["mhci", "imitation"], "");
     let sweep = |out: &str, more: &[&str]| {
         let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
         for kv in TINY {
@@ -210,8 +206,8 @@ fn a_finished_run_is_extended_only_when_asked_and_then_is_one_longer_run() {
     assert_no_leftovers(cwd.path());
 }
 
-/// A grid file has no seeds, datasets, prepare runs or runs to reuse: each of those options is
-/// refused with a message, before anything runs.
+/// A grid file has no seeds, datasets, methods, prepare runs, runs to reuse or runs to extend:
+/// each of those options is refused with a message, before anything runs.
 #[test]
 fn a_grid_refuses_the_options_of_a_sweep() {
     let cwd = tempfile::tempdir().unwrap();
