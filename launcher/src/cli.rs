@@ -72,6 +72,12 @@ pub enum Command {
         /// Run or sweep folders.
         #[arg(required = true)]
         runs: Vec<PathBuf>,
+        /// Score each finished run's final policy on this many held-out episodes (the first N
+        /// of its evaluation seeds, the expert on the same) instead of taking its last
+        /// evaluation; each score is kept in the run's learner/final-N.json, so it is computed
+        /// once per policy. Training folders only.
+        #[arg(long, value_name = "N")]
+        episodes: Option<u64>,
     },
     /// Many training runs from one sweep file (datasets x methods x seeds), scheduled over the
     /// cores and resumable, e.g. config/sweeps/table1-room.toml; or a grid file of the

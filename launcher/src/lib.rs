@@ -106,8 +106,8 @@ pub fn run(cli: Cli) -> Result<i32> {
             print!("{report}");
             Ok(0)
         }
-        Command::Report { runs } => {
-            print!("{}", report::report(&runs)?);
+        Command::Report { runs, episodes } => {
+            print!("{}", report::report(&runs, episodes)?);
             Ok(0)
         }
         Command::Sweep { file, out, sets, prepare_sets, seeds, datasets, methods, reuse, extend } => {

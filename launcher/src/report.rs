@@ -8,10 +8,20 @@
 //! on the same held-out seeds (the environment's scripted expert: `expert1` in Room, `expert` on
 //! the StarCraft-like maps, the dataset communication in the game).
 //!
+//! The last evaluation has `eval.episodes` episodes (64 in the paper's sweeps), few enough that
+//! it moves a seed's score by a point or two. `--episodes N` scores each finished run's final
+//! policy (`learner/policy.bin`) on the first N of the same held-out seeds instead, in worker
+//! threads over the cores, as `offcomm eval` would with `eval.episodes=N`; the score is kept in
+//! `learner/final-N.json` with the policy file's checksum and the evaluation settings, and is
+//! computed again only if one of those changed (an extended run, another `eval.seed`) or the
+//! file does not read back.
+//!
 //! The report (`report.md`, printed and written into every given folder) has the normalised
 //! scores as mean +- std over seeds per dataset and method, the paper's beside them where the
 //! paper has that cell (a cell whose seeds trained different `learner.steps`, as a partly
-//! extended sweep leaves, is marked and its budgets listed), the head table of the methods
+//! extended sweep leaves, is marked and its budgets listed), MHCI's mean against each other
+//! method's per dataset (the difference in Welch standard errors, and whether it is beyond both
+//! deviations: the paper's claim for MHCI), the head table of the methods
 //! that imitate (paper Table 5), and a figure per dataset: the normalised evaluation score
 //! against training steps, mean +- std over seeds per method (`curves-<dataset>.png`).
 
@@ -19,10 +29,14 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
 use anyhow::{bail, Context, Result};
 use offcomm_learner::curve::read_csv;
 use offcomm_plots::{LineChart, Series};
 use offcomm_settings::Config;
+use serde::{Deserialize, Serialize};
 
 use crate::sweep::RunLabel;
 
@@ -134,9 +148,10 @@ fn load_run(dir: &Path) -> Result<Run> {
     Ok(Run { dir: dir.to_path_buf(), label, cfg, curve, heads })
 }
 
-/// The expert's mean return on the run's evaluation seeds (cached per environment config).
-fn expert_return(cfg: &Config, cache: &mut Vec<(String, f64)>) -> Result<f64> {
-    let key = format!("{:?}|{}|{}", cfg.env, cfg.eval.seed, cfg.eval.episodes);
+/// The expert's mean return on the first `episodes` of the run's evaluation seeds (cached per
+/// environment config).
+fn expert_return(cfg: &Config, episodes: u64, cache: &mut Vec<(String, f64)>) -> Result<f64> {
+    let key = format!("{:?}|{}|{}", cfg.env, cfg.eval.seed, episodes);
     if let Some((_, v)) = cache.iter().find(|(k, _)| *k == key) {
         return Ok(*v);
     }
@@ -145,7 +160,7 @@ fn expert_return(cfg: &Config, cache: &mut Vec<(String, f64)>) -> Result<f64> {
         .iter()
         .find_map(|name| offcomm_envs::make_source(name, &cfg.env).ok())
         .context("the environment has no expert source to normalise by")?;
-    let n = cfg.eval.episodes.max(1);
+    let n = episodes.max(1);
     let mut total = 0.0;
     for k in 0..n {
         let seed = offcomm_actors::learned::eval_seed(cfg.eval.seed, k);
@@ -154,6 +169,108 @@ fn expert_return(cfg: &Config, cache: &mut Vec<(String, f64)>) -> Result<f64> {
     let v = total / n as f64;
     cache.push((key, v));
     Ok(v)
+}
+
+/// A final policy's score as `learner/final-N.json` keeps it: valid while the policy file and
+/// the evaluation settings are the ones it was computed with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct FinalScore {
+    /// Layout of this file; another is computed again, never trusted.
+    format: u32,
+    /// CRC-32 of `learner/policy.bin` as scored.
+    policy_crc32: u32,
+    /// The training step of the scored weights.
+    step: u64,
+    eval_seed: u64,
+    greedy: bool,
+    mute: bool,
+    episodes: u64,
+    mean_return: f64,
+}
+
+const FINAL_FORMAT: u32 = 1;
+
+/// The mean return of the run's final policy on the first `episodes` evaluation seeds, from
+/// `learner/final-N.json` where that matches the policy file and settings, else computed (and
+/// kept there). `true` with it if it was computed.
+fn final_score(r: &Run, episodes: u64) -> Result<(FinalScore, bool)> {
+    let learner = r.dir.join("learner");
+    let path = learner.join("policy.bin");
+    let bytes =
+        std::fs::read(&path).with_context(|| format!("reading the final policy {}", path.display()))?;
+    let ev = &r.cfg.eval;
+    let mut want = FinalScore {
+        format: FINAL_FORMAT,
+        policy_crc32: crc32fast::hash(&bytes),
+        step: 0,
+        eval_seed: ev.seed,
+        greedy: ev.greedy,
+        mute: ev.mute,
+        episodes,
+        mean_return: f64::NAN,
+    };
+    let kept = learner.join(format!("final-{episodes}.json"));
+    if let Some(had) = std::fs::read(&kept).ok().and_then(|b| serde_json::from_slice::<FinalScore>(&b).ok()) {
+        let same = FinalScore { step: had.step, mean_return: had.mean_return, ..want.clone() };
+        if had.mean_return.is_finite() && had == same {
+            return Ok((had, false));
+        }
+    }
+    let weights = offcomm_wire::Weights::decode(&bytes)
+        .with_context(|| format!("{} is not a policy file", path.display()))?;
+    if weights.version != r.cfg.learner.steps {
+        bail!(
+            "{} holds the weights of step {}, but the run trained {} steps: it is not this run's final policy",
+            path.display(),
+            weights.version,
+            r.cfg.learner.steps
+        );
+    }
+    let mut env = r.cfg.env.build()?;
+    let mut policy = offcomm_actors::learned::policy_from(&weights, &env.spec(), 0)?;
+    policy.set_greedy(ev.greedy);
+    let (_, mean, _) =
+        offcomm_actors::learned::evaluate(env.as_mut(), &mut policy, ev.seed, 0..episodes, ev.mute)
+            .with_context(|| format!("scoring {}", path.display()))?;
+    want.step = weights.version;
+    want.mean_return = mean;
+    let tmp = learner.join(format!("final-{episodes}.json.tmp"));
+    std::fs::write(&tmp, serde_json::to_vec_pretty(&want)?)
+        .and_then(|()| std::fs::rename(&tmp, &kept))
+        .with_context(|| format!("writing {}", kept.display()))?;
+    Ok((want, true))
+}
+
+/// [`final_score`] of each of `runs`, in worker threads over the cores, with a line per run
+/// scored.
+fn final_scores(runs: &[&Run], episodes: u64) -> Result<Vec<f64>> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let out: Mutex<Vec<Option<Result<f64>>>> = Mutex::new((0..runs.len()).map(|_| None).collect());
+    let workers = crate::cores().clamp(1, runs.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(r) = runs.get(i) else { break };
+                let got = final_score(r, episodes).map(|(f, computed)| {
+                    let k = done.fetch_add(1, Ordering::SeqCst) + 1;
+                    if computed {
+                        eprintln!(
+                            "report: {}: final policy (step {}) on {episodes} episodes: mean return {:.3} ({k} of {})",
+                            r.dir.display(),
+                            f.step,
+                            f.mean_return,
+                            runs.len()
+                        );
+                    }
+                    f.mean_return
+                });
+                out.lock().unwrap()[i] = Some(got);
+            });
+        }
+    });
+    out.into_inner().unwrap().into_iter().map(|r| r.expect("every run was scored")).collect()
 }
 
 pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {
@@ -166,7 +283,11 @@ pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {
 /// Makes the report of the runs under `dirs`, writes it (and its figures) into each of them,
 /// and returns the markdown. A grid folder (`offcomm sweep` of a grid file: `grid.toml` and
 /// `runs.csv`) gets its accuracy tables and heat maps instead ([`crate::grid::report`]).
-pub fn report(dirs: &[PathBuf]) -> Result<String> {
+/// `episodes`: score the final policies on that many episodes (see the module doc).
+pub fn report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
+    if episodes == Some(0) {
+        bail!("--episodes 0: the final policies need at least one episode to be scored on");
+    }
     let (grids, others): (Vec<PathBuf>, Vec<PathBuf>) =
         dirs.iter().cloned().partition(|d| d.join("grid.toml").exists());
     let mut md = String::new();
@@ -178,13 +299,13 @@ pub fn report(dirs: &[PathBuf]) -> Result<String> {
         md.push_str(&text);
     }
     if !others.is_empty() {
-        md.push_str(&training_report(&others)?);
+        md.push_str(&training_report(&others, episodes)?);
     }
     Ok(md)
 }
 
 /// The report of training runs (every folder but grids).
-fn training_report(dirs: &[PathBuf]) -> Result<String> {
+fn training_report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
     let mut found = Vec::new();
     for d in dirs {
         if !d.is_dir() {
@@ -206,6 +327,7 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     let mut methods: Vec<String> = Vec::new();
     let mut skipped = Vec::new();
     let mut training = Vec::new();
+    let mut finished: Vec<(&Run, f64)> = Vec::new();
     for r in &runs {
         let Some(&(step, last)) = r.curve.last() else {
             skipped.push(r.dir.display().to_string());
@@ -217,14 +339,27 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
             training.push(format!("{} (step {step} of {})", r.dir.display(), r.cfg.learner.steps));
             continue;
         }
-        let expert = expert_return(&r.cfg, &mut cache)?;
-        let norm = |v: f64| if expert.abs() > 1e-12 { 100.0 * v / expert } else { f64::NAN };
-        let curve = r.curve.iter().map(|&(s, v)| (s, norm(v))).collect();
+        finished.push((r, last));
+    }
+    if let Some(n) = episodes {
+        let these: Vec<&Run> = finished.iter().map(|f| f.0).collect();
+        for (f, score) in finished.iter_mut().zip(final_scores(&these, n)?) {
+            f.1 = score;
+        }
+    }
+    for &(r, last) in &finished {
+        let curve_expert = expert_return(&r.cfg, r.cfg.eval.episodes, &mut cache)?;
+        let expert = match episodes {
+            Some(n) => expert_return(&r.cfg, n, &mut cache)?,
+            None => curve_expert,
+        };
+        let norm_by = |v: f64, e: f64| if e.abs() > 1e-12 { 100.0 * v / e } else { f64::NAN };
+        let curve = r.curve.iter().map(|&(s, v)| (s, norm_by(v, curve_expert))).collect();
         if !methods.contains(&r.label.method) {
             methods.push(r.label.method.clone());
         }
         table.entry(r.label.dataset.clone()).or_default().entry(r.label.method.clone()).or_default().push((
-            norm(last),
+            norm_by(last, expert),
             curve,
             r.cfg.learner.steps,
             r.label.seed,
@@ -233,9 +368,13 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
 
     let mut md = String::new();
     writeln!(md, "# Report\n")?;
+    let scored = match episodes {
+        Some(n) => format!("the final policy's mean return on {n} held-out episodes"),
+        None => "the final evaluation's mean return".into(),
+    };
     writeln!(
         md,
-        "Normalised score (100 x the final evaluation's mean return / the scripted expert's on the same held-out seeds), mean +- std over seeds (n = seeds); the paper's in brackets where it has the cell.\n"
+        "Normalised score (100 x {scored} / the scripted expert's on the same held-out seeds), mean +- std over seeds (n = seeds); the paper's in brackets where it has the cell.\n"
     )?;
     write!(md, "| dataset |")?;
     for m in &methods {
@@ -283,6 +422,38 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
             "\nNot finished (left out; an interrupted sweep resumes them): {}",
             training.join(", ")
         )?;
+    }
+    let scores = |by_method: &BTreeMap<String, Cell>, m: &str| -> Option<Vec<f64>> {
+        by_method.get(m).map(|cell| cell.iter().map(|c| c.0).collect())
+    };
+    let gaps: Vec<(String, Vec<String>)> = table
+        .iter()
+        .filter_map(|(dataset, by_method)| {
+            let ours = scores(by_method, REFERENCE)?;
+            let cells: Vec<String> = methods
+                .iter()
+                .filter(|m| *m != REFERENCE)
+                .map(|m| scores(by_method, m).map_or(String::new(), |theirs| gap(&ours, &theirs)))
+                .collect();
+            Some((dataset.clone(), cells))
+        })
+        .collect();
+    let others: Vec<&String> = methods.iter().filter(|m| *m != REFERENCE).collect();
+    if !gaps.is_empty() && !others.is_empty() {
+        writeln!(md, "\n## {REFERENCE} against the other methods\n")?;
+        writeln!(
+            md,
+            "{REFERENCE}'s mean minus the other method's, in standard errors of that difference (Welch), and whether it is beyond both cells' standard deviations (the paper's claim for MHCI: above the baselines by more than the deviations).\n"
+        )?;
+        write!(md, "| dataset |")?;
+        for m in &others {
+            write!(md, " {REFERENCE} - {m} |")?;
+        }
+        writeln!(md)?;
+        writeln!(md, "|---|{}", "---|".repeat(others.len()))?;
+        for (dataset, cells) in gaps {
+            writeln!(md, "| {dataset} | {} |", cells.join(" | "))?;
+        }
     }
 
     // Head table (paper Table 5). Which head is which is arbitrary in every seed (any
@@ -376,6 +547,32 @@ fn training_report(dirs: &[PathBuf]) -> Result<String> {
     Ok(md)
 }
 
+/// The method the others are measured against in the report's comparison table.
+const REFERENCE: &str = "MHCI";
+
+/// One cell of the comparison table: `ours`' mean minus `theirs'`, that difference in standard
+/// errors (Welch: sqrt(s1^2/n1 + s2^2/n2)), and whether it is beyond both standard deviations;
+/// a cell with fewer than two seeds on either side has no deviation to compare with.
+fn gap(ours: &[f64], theirs: &[f64]) -> String {
+    let ((m1, s1), (m2, s2)) = (mean_std(ours), mean_std(theirs));
+    let d = m1 - m2;
+    if ours.len() < 2 || theirs.len() < 2 {
+        return format!("{d:+.1} (one seed: no deviation)");
+    }
+    let se = (s1 * s1 / ours.len() as f64 + s2 * s2 / theirs.len() as f64).sqrt();
+    let z = if se > 0.0 { format!("{:.1} SE", d / se) } else { "no spread".into() };
+    let verdict = if d.abs() > s1.max(s2) {
+        if d > 0.0 {
+            "above by more than the deviations"
+        } else {
+            "below by more than the deviations"
+        }
+    } else {
+        "within the deviations"
+    };
+    format!("{d:+.1} ({z}; {verdict})")
+}
+
 /// For the (budget, seed) pairs of one cell: `None` if they share one budget, else each budget
 /// with its seeds, e.g. `3000 steps (seeds 1, 2), 6000 steps (seed 3)`.
 fn mixed_budgets(runs: impl Iterator<Item = (u64, u64)>) -> Option<String> {
@@ -427,7 +624,7 @@ mod tests {
         let (done, going) = (out.path().join("seed1"), out.path().join("seed2"));
         run(&done, 1, &[2, 4]);
         run(&going, 2, &[2]);
-        let md = report(&[out.path().to_path_buf()]).unwrap();
+        let md = report(&[out.path().to_path_buf()], None).unwrap();
         assert!(md.contains("(n = 1)"), "{md}");
         let note = md.lines().find(|l| l.starts_with("Not finished")).expect("a line for the unfinished run");
         assert!(note.contains(&format!("{} (step 2 of 4)", going.display())), "{note}");
@@ -436,12 +633,27 @@ mod tests {
     }
 
     #[test]
+    fn a_gap_is_measured_in_standard_errors_and_against_both_deviations() {
+        // Means 10 and 7, deviations 2/sqrt(3) and 4/sqrt(3), 4 seeds each:
+        // SE = sqrt((4/3)/4 + (16/3)/4) = 1.291, and 3 / 1.291 = 2.32.
+        let (ours, theirs) = ([9.0, 9.0, 11.0, 11.0], [5.0, 5.0, 9.0, 9.0]);
+        let (_, s1) = mean_std(&ours);
+        let (_, s2) = mean_std(&theirs);
+        assert!((s1 - 1.1547).abs() < 1e-3 && (s2 - 2.3094).abs() < 1e-3, "{s1} {s2}");
+        assert_eq!(gap(&ours, &theirs), "+3.0 (2.3 SE; above by more than the deviations)");
+        assert_eq!(gap(&theirs, &ours), "-3.0 (-2.3 SE; below by more than the deviations)");
+        assert_eq!(gap(&ours, &[8.0, 9.0, 10.0, 11.0]), "+0.5 (0.6 SE; within the deviations)");
+        assert_eq!(gap(&ours, &[7.0]), "+3.0 (one seed: no deviation)");
+        assert_eq!(gap(&[1.0, 1.0], &[0.0, 0.0]), "+1.0 (no spread; above by more than the deviations)");
+    }
+
+    #[test]
     fn a_cell_whose_seeds_trained_different_budgets_says_so() {
         let out = tempfile::tempdir().unwrap();
         run_of(&out.path().join("seed1"), 1, 4, &[2, 4]);
         run_of(&out.path().join("seed2"), 2, 8, &[2, 4, 6, 8]);
         run_of(&out.path().join("seed3"), 3, 4, &[2, 4]);
-        let md = report(&[out.path().to_path_buf()]).unwrap();
+        let md = report(&[out.path().to_path_buf()], None).unwrap();
         assert!(md.contains("(n = 3) [86.3 +- 5.8] * |"), "{md}");
         let note = md.lines().find(|l| l.contains("different budgets")).expect("a note on the budgets");
         assert!(

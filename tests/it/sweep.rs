@@ -332,3 +332,67 @@ fn an_interrupted_grid_keeps_its_finished_runs_and_resumes() {
     assert!(log.contains(&format!("({d} runs done before)")), "{log}");
     assert_eq!(rows(), 2 * (d as usize + 1), "{}", std::fs::read_to_string(&csv).unwrap());
 }
+
+/// `report --episodes N` scores each finished run's final policy on N held-out episodes, the
+/// number `offcomm eval` prints for them, keeps that score beside the run, and computes it
+/// again where the kept one does not read back or belongs to another policy file.
+#[test]
+fn a_report_scores_each_final_policy_on_the_episodes_asked_once() {
+    let cwd = tempfile::tempdir().unwrap();
+    let file = ee_sweep(cwd.path(), "one", &["mhci"], "");
+    let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), "one".into()];
+    for kv in TINY {
+        args.extend(["--set".to_string(), kv.to_string()]);
+    }
+    assert_success(&offcomm(cwd.path(), &args));
+    let run = cwd.path().join("one/EE/mhci/seed1");
+    let kept = run.join("learner/final-16.json");
+    let report = |more: &[&str]| {
+        let mut a = vec!["report".to_string(), "one".into()];
+        a.extend(more.iter().map(|s| s.to_string()));
+        let o = offcomm(cwd.path(), &a);
+        assert_success(&o);
+        (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let table = |md: &str| md.lines().find(|l| l.starts_with("| EE |")).expect("a row for EE").to_string();
+
+    let (md, log) = report(&["--episodes", "16"]);
+    assert!(md.contains("the final policy's mean return on 16 held-out episodes"), "{md}");
+    assert!(log.contains("final policy (step 4) on 16 episodes: mean return"), "{log}");
+    let eval = offcomm(
+        cwd.path(),
+        &[
+            "eval".into(),
+            run.join("config.toml").display().to_string(),
+            "--set".into(),
+            "eval.episodes=16".into(),
+        ],
+    );
+    assert_success(&eval);
+    let printed = String::from_utf8_lossy(&eval.stdout);
+    let printed = printed.split("mean return ").nth(1).and_then(|t| t.split([',', '\n']).next()).unwrap();
+    let score: serde_json::Value = serde_json::from_slice(&std::fs::read(&kept).unwrap()).unwrap();
+    assert_eq!(format!("{:.3}", score["mean_return"].as_f64().unwrap()), printed, "{score}");
+
+    // Again: the kept score, nothing computed.
+    let (again, log) = report(&["--episodes", "16"]);
+    assert!(!log.contains("final policy (step"), "{log}");
+    assert_eq!(table(&again), table(&md));
+    // A kept score that does not read back, or says it is of another policy file, is not
+    // believed: it is computed again, to the same number.
+    let mut other = score.clone();
+    other["policy_crc32"] = (score["policy_crc32"].as_u64().unwrap() ^ 1).into();
+    other["mean_return"] = 1234.0.into();
+    for bad in ["{\"format\": 1, \"mean_return\": ".to_string(), other.to_string()] {
+        std::fs::write(&kept, &bad).unwrap();
+        let (md3, log) = report(&["--episodes", "16"]);
+        assert!(log.contains("final policy (step 4) on 16 episodes"), "{bad}: {log}");
+        assert_eq!(table(&md3), table(&md), "{bad}");
+    }
+    // Without --episodes: the last evaluation, as before; --episodes 0 is an error.
+    let (last, _) = report(&[]);
+    assert!(last.contains("the final evaluation's mean return"), "{last}");
+    let zero = offcomm(cwd.path(), &["report".into(), "one".into(), "--episodes".into(), "0".into()]);
+    assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("--episodes 0"));
+    assert_no_leftovers(cwd.path());
+}
