@@ -28,8 +28,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
-
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
@@ -242,15 +241,19 @@ fn final_score(r: &Run, episodes: u64) -> Result<(FinalScore, bool)> {
 }
 
 /// [`final_score`] of each of `runs`, in worker threads over the cores, with a line per run
-/// scored.
+/// scored; the first error stops the workers taking more.
 fn final_scores(runs: &[&Run], episodes: u64) -> Result<Vec<f64>> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
     let out: Mutex<Vec<Option<Result<f64>>>> = Mutex::new((0..runs.len()).map(|_| None).collect());
     let workers = crate::cores().clamp(1, runs.len().max(1));
     std::thread::scope(|s| {
         for _ in 0..workers {
             s.spawn(|| loop {
+                if failed.load(Ordering::SeqCst) {
+                    break;
+                }
                 let i = next.fetch_add(1, Ordering::SeqCst);
                 let Some(r) = runs.get(i) else { break };
                 let got = final_score(r, episodes).map(|(f, computed)| {
@@ -266,11 +269,16 @@ fn final_scores(runs: &[&Run], episodes: u64) -> Result<Vec<f64>> {
                     }
                     f.mean_return
                 });
+                failed.fetch_or(got.is_err(), Ordering::SeqCst);
                 out.lock().unwrap()[i] = Some(got);
             });
         }
     });
-    out.into_inner().unwrap().into_iter().map(|r| r.expect("every run was scored")).collect()
+    let got = out.into_inner().unwrap();
+    if let Some(e) = got.iter().flatten().find_map(|r| r.as_ref().err()) {
+        bail!("scoring the final policies: {e:#}");
+    }
+    Ok(got.into_iter().map(|r| r.and_then(Result::ok).expect("every run was scored")).collect())
 }
 
 pub(crate) fn mean_std(xs: &[f64]) -> (f64, f64) {

@@ -394,5 +394,10 @@ fn a_report_scores_each_final_policy_on_the_episodes_asked_once() {
     assert!(last.contains("the final evaluation's mean return"), "{last}");
     let zero = offcomm(cwd.path(), &["report".into(), "one".into(), "--episodes".into(), "0".into()]);
     assert!(!zero.status.success() && String::from_utf8_lossy(&zero.stderr).contains("--episodes 0"));
+    // A finished run without its policy file cannot be scored, and says so.
+    std::fs::remove_file(run.join("learner/policy.bin")).unwrap();
+    let lost = offcomm(cwd.path(), &["report".into(), "one".into(), "--episodes".into(), "16".into()]);
+    let log = String::from_utf8_lossy(&lost.stderr);
+    assert!(!lost.status.success() && log.contains("reading the final policy"), "{log}");
     assert_no_leftovers(cwd.path());
 }
