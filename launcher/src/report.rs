@@ -19,11 +19,11 @@
 //! The report (`report.md`, printed and written into every given folder) has the normalised
 //! scores as mean +- std over seeds per dataset and method, the paper's beside them where the
 //! paper has that cell (a cell whose seeds trained different `learner.steps`, as a partly
-//! extended sweep leaves, is marked and its budgets listed), MHCI's mean against each other
-//! method's per dataset (the difference in Welch standard errors, and whether it is beyond both
-//! deviations: the paper's claim for MHCI), the head table of the methods
-//! that imitate (paper Table 5), and a figure per dataset: the normalised evaluation score
-//! against training steps, mean +- std over seeds per method (`curves-<dataset>.png`).
+//! extended sweep leaves, is marked and its budgets listed), each run's score by seed, MHCI's
+//! mean against each other method's per dataset (the difference in Welch standard errors, and
+//! whether it is beyond both deviations: the paper's claim for MHCI), the head table of the
+//! methods that imitate (paper Table 5), and a figure per dataset: the normalised evaluation
+//! score against training steps, mean +- std over seeds per method (`curves-<dataset>.png`).
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -431,6 +431,20 @@ fn training_report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
             training.join(", ")
         )?;
     }
+    if !table.is_empty() {
+        writeln!(md, "\n## Scores per seed\n")?;
+        writeln!(md, "| dataset | method | per seed |")?;
+        writeln!(md, "|---|---|---|")?;
+        for (dataset, by_method) in &table {
+            for m in &methods {
+                let Some(cell) = by_method.get(m) else { continue };
+                let mut seeds: Vec<(u64, f64)> = cell.iter().map(|c| (c.3, c.0)).collect();
+                seeds.sort_by_key(|s| s.0);
+                let list: Vec<String> = seeds.iter().map(|(s, v)| format!("seed {s}: {v:.1}")).collect();
+                writeln!(md, "| {dataset} | {m} | {} |", list.join("; "))?;
+            }
+        }
+    }
     let scores = |by_method: &BTreeMap<String, Cell>, m: &str| -> Option<Vec<f64>> {
         by_method.get(m).map(|cell| cell.iter().map(|c| c.0).collect())
     };
@@ -663,6 +677,11 @@ mod tests {
         run_of(&out.path().join("seed3"), 3, 4, &[2, 4]);
         let md = report(&[out.path().to_path_buf()], None).unwrap();
         assert!(md.contains("(n = 3) [86.3 +- 5.8] * |"), "{md}");
+        // Each seed's own score, in seed order (return 4 or 8 of the expert's 8).
+        assert!(
+            md.contains("| Room-expert-expert | MHCI | seed 1: 50.0; seed 2: 100.0; seed 3: 50.0 |"),
+            "{md}"
+        );
         let note = md.lines().find(|l| l.contains("different budgets")).expect("a note on the budgets");
         assert!(
             note.ends_with("Room-expert-expert / MHCI: 4 steps (seeds 1, 3), 8 steps (seed 2)"),
