@@ -384,12 +384,7 @@ fn training_report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
         md,
         "Normalised score (100 x {scored} / the scripted expert's on the same held-out seeds), mean +- std over seeds (n = seeds); the paper's in brackets where it has the cell.\n"
     )?;
-    write!(md, "| dataset |")?;
-    for m in &methods {
-        write!(md, " {m} |")?;
-    }
-    writeln!(md)?;
-    writeln!(md, "|---|{}", "---|".repeat(methods.len()))?;
+    table_head(&mut md, methods.iter().cloned())?;
     let mut mixed = Vec::new();
     for (dataset, by_method) in &table {
         write!(md, "| {dataset} |")?;
@@ -467,12 +462,7 @@ fn training_report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
             md,
             "{REFERENCE}'s mean minus the other method's, in standard errors of that difference (Welch), and whether it is beyond both cells' standard deviations (the paper's claim for MHCI: above the baselines by more than the deviations).\n"
         )?;
-        write!(md, "| dataset |")?;
-        for m in &others {
-            write!(md, " {REFERENCE} - {m} |")?;
-        }
-        writeln!(md)?;
-        writeln!(md, "|---|{}", "---|".repeat(others.len()))?;
+        table_head(&mut md, others.iter().map(|m| format!("{REFERENCE} - {m}")))?;
         for (dataset, cells) in gaps {
             writeln!(md, "| {dataset} | {} |", cells.join(" | "))?;
         }
@@ -567,6 +557,18 @@ fn training_report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
         }
     }
     Ok(md)
+}
+
+/// The head of a table with a `dataset` column and one column per name in `columns`.
+fn table_head(md: &mut String, columns: impl Iterator<Item = String>) -> std::fmt::Result {
+    let mut n = 0;
+    write!(md, "| dataset |")?;
+    for c in columns {
+        write!(md, " {c} |")?;
+        n += 1;
+    }
+    writeln!(md)?;
+    writeln!(md, "|---|{}", "---|".repeat(n))
 }
 
 /// The method the others are measured against in the report's comparison table.

@@ -105,6 +105,16 @@ fn ee_sweep(dir: &Path, name: &str, methods: &[&str], reuse: &str) -> PathBuf {
     path
 }
 
+/// The arguments of `offcomm sweep <file> --out <out>` with TINY's settings and then `more`,
+/// each as a `--set`.
+fn tiny_sweep(file: &Path, out: &str, more: &[&str]) -> Vec<String> {
+    let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
+    for kv in TINY.iter().chain(more) {
+        args.extend(["--set".to_string(), kv.to_string()]);
+    }
+    args
+}
+
 /// A sweep whose file names another's folder in `reuse` copies the finished runs there that
 /// train as its own would (same resolved config but for folders, same episodes), trains the
 /// rest, and reuses nothing once a setting differs.
@@ -113,11 +123,7 @@ fn a_sweep_reuses_another_sweeps_finished_runs_only_where_they_train_alike() {
     let cwd = tempfile::tempdir().unwrap();
     let sweep_file = |name: &str, methods: &[&str], reuse: &str| ee_sweep(cwd.path(), name, methods, reuse);
     let sweep = |file: &Path, out: &str, more: &[&str]| {
-        let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
-        for kv in TINY.iter().chain(more) {
-            args.extend(["--set".to_string(), kv.to_string()]);
-        }
-        let o = offcomm(cwd.path(), &args);
+        let o = offcomm(cwd.path(), &tiny_sweep(file, out, more));
         assert_success(&o);
         String::from_utf8_lossy(&o.stderr).into_owned()
     };
@@ -158,10 +164,7 @@ fn a_finished_run_is_extended_only_when_asked_and_then_is_one_longer_run() {
     let cwd = tempfile::tempdir().unwrap();
     let file = ee_sweep(cwd.path(), "ee", &["mhci", "imitation"], "");
     let sweep = |out: &str, more: &[&str]| {
-        let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), out.into()];
-        for kv in TINY {
-            args.extend(["--set".to_string(), kv.to_string()]);
-        }
+        let mut args = tiny_sweep(&file, out, &[]);
         args.extend(["--methods", "mhci"].iter().chain(more).map(|a| a.to_string()));
         let o = offcomm(cwd.path(), &args);
         (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
@@ -340,11 +343,7 @@ fn an_interrupted_grid_keeps_its_finished_runs_and_resumes() {
 fn a_report_scores_each_final_policy_on_the_episodes_asked_once() {
     let cwd = tempfile::tempdir().unwrap();
     let file = ee_sweep(cwd.path(), "one", &["mhci"], "");
-    let mut args = vec!["sweep".to_string(), file.display().to_string(), "--out".into(), "one".into()];
-    for kv in TINY {
-        args.extend(["--set".to_string(), kv.to_string()]);
-    }
-    assert_success(&offcomm(cwd.path(), &args));
+    assert_success(&offcomm(cwd.path(), &tiny_sweep(&file, "one", &[])));
     let run = cwd.path().join("one/EE/mhci/seed1");
     let kept = run.join("learner/final-16.json");
     let report = |more: &[&str]| {
