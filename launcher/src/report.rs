@@ -298,6 +298,14 @@ pub fn report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
     }
     let (grids, others): (Vec<PathBuf>, Vec<PathBuf>) =
         dirs.iter().cloned().partition(|d| d.join("grid.toml").exists());
+    // A grid's cells keep no policy to score, so `--episodes` on grids alone would change nothing.
+    if let (Some(n), true) = (episodes, others.is_empty()) {
+        bail!(
+            "--episodes {n} scores training runs' final policies, and {} only grid folders \
+             (their cells keep no policy); leave --episodes out, or add the training folders",
+            if grids.len() == 1 { "this is" } else { "these are" }
+        );
+    }
     let mut md = String::new();
     for g in &grids {
         let (text, figure) = crate::grid::report(g)?;
@@ -654,6 +662,15 @@ mod tests {
         assert!(note.contains(&format!("{} (step 2 of 4)", going.display())), "{note}");
         assert!(!note.contains(&done.display().to_string()), "{note}");
         assert!(!md.contains("different budgets"), "{md}");
+    }
+
+    #[test]
+    fn episodes_on_grid_folders_alone_are_refused() {
+        let out = tempfile::tempdir().unwrap();
+        std::fs::write(out.path().join("grid.toml"), "").unwrap();
+        let err = report(&[out.path().to_path_buf()], Some(64)).unwrap_err().to_string();
+        assert!(err.starts_with("--episodes 64 scores training runs' final policies"), "{err}");
+        assert!(err.contains("only grid folders"), "{err}");
     }
 
     #[test]
