@@ -301,9 +301,9 @@ pub fn report(dirs: &[PathBuf], episodes: Option<u64>) -> Result<String> {
     // A grid's cells keep no policy to score, so `--episodes` on grids alone would change nothing.
     if let (Some(n), true) = (episodes, others.is_empty()) {
         bail!(
-            "--episodes {n} scores training runs' final policies, and {} only grid folders \
-             (their cells keep no policy); leave --episodes out, or add the training folders",
-            if grids.len() == 1 { "this is" } else { "these are" }
+            "--episodes {n} scores training runs' final policies, and {} (a grid's cells keep \
+             no policy); leave --episodes out, or add the training folders",
+            if grids.len() == 1 { "this is a grid folder" } else { "these are all grid folders" }
         );
     }
     let mut md = String::new();
@@ -670,7 +670,7 @@ mod tests {
         std::fs::write(out.path().join("grid.toml"), "").unwrap();
         let err = report(&[out.path().to_path_buf()], Some(64)).unwrap_err().to_string();
         assert!(err.starts_with("--episodes 64 scores training runs' final policies"), "{err}");
-        assert!(err.contains("only grid folders"), "{err}");
+        assert!(err.contains("this is a grid folder"), "{err}");
     }
 
     #[test]
