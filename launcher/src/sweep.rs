@@ -660,7 +660,7 @@ impl Reusable {
                         let data = cfg.dataset.dir.clone();
                         runs.push((run, cfg.without_places(), data));
                     }
-                    Err(e) => eprintln!("sweep: not reusing {}: {e}", run.display()),
+                    Err(e) => eprintln!("sweep: not reusing {}: {:#}", run.display(), anyhow::Error::from(e)),
                 }
             }
             eprintln!("sweep: {} finished runs to reuse from in {}", runs.len() - before, dir.display());
@@ -687,7 +687,8 @@ impl Reusable {
                         false
                     }
                     Err(e) => {
-                        eprintln!("sweep: not reusing runs on {}: {e}", theirs.display());
+                        let e = anyhow::Error::from(e);
+                        eprintln!("sweep: not reusing runs on {}: {e:#}", theirs.display());
                         false
                     }
                 }

@@ -52,8 +52,14 @@ pub enum LearnerError {
     Weights(String),
     #[error("checkpoint: {0}")]
     Checkpoint(String),
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    /// The io error is the source, not part of the message, so a printed chain names it once.
+    #[error("{op} {path}")]
+    Io {
+        op: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
 }

@@ -762,15 +762,21 @@ impl Trainer {
     pub fn save_checkpoint(&self, path: &Path) -> Result<(), LearnerError> {
         let bytes = self.checkpoint()?;
         let tmp = path.with_extension("partial");
-        let io = |e: std::io::Error| LearnerError::Io { path: path.to_path_buf(), source: e };
-        std::fs::write(&tmp, bytes).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        let io = |op, p: &Path| {
+            let path = p.to_path_buf();
+            move |source| LearnerError::Io { op, path, source }
+        };
+        std::fs::write(&tmp, bytes).map_err(io("cannot write checkpoint", &tmp))?;
+        std::fs::rename(&tmp, path).map_err(io("cannot rename the checkpoint into", path))
     }
 
     /// `restore` from the file at `path`.
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), LearnerError> {
-        let bytes =
-            std::fs::read(path).map_err(|e| LearnerError::Io { path: path.to_path_buf(), source: e })?;
+        let bytes = std::fs::read(path).map_err(|source| LearnerError::Io {
+            op: "cannot read checkpoint",
+            path: path.to_path_buf(),
+            source,
+        })?;
         self.restore(&bytes)
     }
 }

@@ -20,8 +20,13 @@ pub use offcomm_transport::{TransportConfig, TransportKind};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    /// The io error is the source, not part of the message, so a printed chain names it once.
+    #[error("cannot read config {path}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{path}: not valid TOML: {why}")]
     Syntax { path: PathBuf, why: String },
     #[error("{path}: key `{key}`: {why}")]

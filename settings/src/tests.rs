@@ -27,6 +27,23 @@ fn load(text: &str, sets: &[&str]) -> Config {
 const ROOM: &str = "[env]\nname = \"room\"\n";
 
 #[test]
+fn a_missing_config_names_the_file_and_the_reason_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("missing.toml");
+    let err = Config::load(&path, &[], None).unwrap_err();
+    let why = std::error::Error::source(&err).expect("the io error is the source").to_string();
+    // What `{:#}` of an anyhow error prints: each cause of the chain once, after a colon.
+    let mut chain = err.to_string();
+    let mut cause = std::error::Error::source(&err);
+    while let Some(c) = cause {
+        chain = format!("{chain}: {c}");
+        cause = c.source();
+    }
+    assert!(chain.contains("missing.toml"), "{chain}");
+    assert_eq!(chain.matches(&why).count(), 1, "{chain}");
+}
+
+#[test]
 fn unknown_and_bad_keys_name_the_key_and_the_file() {
     check_err("[env]\nname = \"room\"\n[collect]\nepisods = 3\n", &[], &["collect", "episods", "exp.toml"]);
     check_err("[env]\nname = \"room\"\nagentz = 3\n", &[], &["agentz", "exp.toml"]);
