@@ -33,7 +33,7 @@ pub mod run;
 pub mod synthetic;
 pub mod trainer;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use tch::Device;
 
@@ -62,6 +62,14 @@ pub enum LearnerError {
     },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+}
+
+/// `LearnerError::Io` for `op` on `path`, as `map_err`'s argument.
+pub(crate) fn io_err<'a>(
+    op: &'static str,
+    path: &'a Path,
+) -> impl FnOnce(std::io::Error) -> LearnerError + 'a {
+    move |source| LearnerError::Io { op, path: path.to_path_buf(), source }
 }
 
 impl From<config::LearnerKeyError> for LearnerError {

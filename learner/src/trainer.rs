@@ -41,7 +41,7 @@ use crate::losses::{log_taken, policy, softmax_over_batch, td_lambda};
 use crate::mixer::{self, Mixer};
 use crate::optim::Group;
 use crate::policy::{Policy, PolicyNets};
-use crate::{init_torch, LearnerError};
+use crate::{init_torch, io_err, LearnerError};
 
 /// What one training step did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -762,21 +762,13 @@ impl Trainer {
     pub fn save_checkpoint(&self, path: &Path) -> Result<(), LearnerError> {
         let bytes = self.checkpoint()?;
         let tmp = path.with_extension("partial");
-        let io = |op, p: &Path| {
-            let path = p.to_path_buf();
-            move |source| LearnerError::Io { op, path, source }
-        };
-        std::fs::write(&tmp, bytes).map_err(io("cannot write checkpoint", &tmp))?;
-        std::fs::rename(&tmp, path).map_err(io("cannot rename the checkpoint into", path))
+        std::fs::write(&tmp, bytes).map_err(io_err("cannot write checkpoint", &tmp))?;
+        std::fs::rename(&tmp, path).map_err(io_err("cannot rename the checkpoint into", path))
     }
 
     /// `restore` from the file at `path`.
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), LearnerError> {
-        let bytes = std::fs::read(path).map_err(|source| LearnerError::Io {
-            op: "cannot read checkpoint",
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(io_err("cannot read checkpoint", path))?;
         self.restore(&bytes)
     }
 }

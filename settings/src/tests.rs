@@ -32,13 +32,8 @@ fn a_missing_config_names_the_file_and_the_reason_once() {
     let path = dir.path().join("missing.toml");
     let err = Config::load(&path, &[], None).unwrap_err();
     let why = std::error::Error::source(&err).expect("the io error is the source").to_string();
-    // What `{:#}` of an anyhow error prints: each cause of the chain once, after a colon.
-    let mut chain = err.to_string();
-    let mut cause = std::error::Error::source(&err);
-    while let Some(c) = cause {
-        chain = format!("{chain}: {c}");
-        cause = c.source();
-    }
+    // What the launcher prints: the whole chain.
+    let chain = format!("{:#}", anyhow::Error::from(err));
     assert!(chain.contains("missing.toml"), "{chain}");
     assert_eq!(chain.matches(&why).count(), 1, "{chain}");
 }
