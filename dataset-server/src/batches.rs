@@ -64,10 +64,24 @@ pub enum SampleError {
     AllZero,
     #[error("the dataset holds no episodes yet")]
     Empty,
+    // The wrapped errors below are part of the message, which travels to the learner as text,
+    // and so are not also sources: a printed chain names each cause once.
     #[error("cannot read the dataset: {0}")]
-    Store(#[from] StoreError),
+    Store(StoreError),
     #[error("undecodable request: {0}")]
-    Request(#[from] WireError),
+    Request(WireError),
+}
+
+impl From<StoreError> for SampleError {
+    fn from(e: StoreError) -> Self {
+        SampleError::Store(e)
+    }
+}
+
+impl From<WireError> for SampleError {
+    fn from(e: WireError) -> Self {
+        SampleError::Request(e)
+    }
 }
 
 impl SampleError {
@@ -396,12 +410,25 @@ pub(crate) fn serve_requests(
 pub enum BatchClientError {
     #[error("the dataset server refused the batch request ({}): {}", .0.reason, .0.message)]
     Refused(BatchError),
+    // As in `SampleError`, a wrapped error is in the message and not also a source.
     #[error("batch request failed: {0}")]
-    Transport(#[from] TransportError),
+    Transport(TransportError),
     #[error("bad reply to a batch request: {0}")]
-    Reply(#[from] WireError),
+    Reply(WireError),
     #[error("the batch client stopped after an earlier error")]
     Stopped,
+}
+
+impl From<TransportError> for BatchClientError {
+    fn from(e: TransportError) -> Self {
+        BatchClientError::Transport(e)
+    }
+}
+
+impl From<WireError> for BatchClientError {
+    fn from(e: WireError) -> Self {
+        BatchClientError::Reply(e)
+    }
 }
 
 /// What the learner asks for; the same for every batch but `index`.
@@ -504,5 +531,22 @@ pub fn decode_reply(reply: &[u8]) -> Result<Batch, BatchClientError> {
     match peek_kind(reply)? {
         Kind::BatchError => Err(BatchClientError::Refused(BatchError::decode(reply)?)),
         _ => Ok(Batch::decode(reply)?),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chain(e: impl std::error::Error + Send + Sync + 'static) -> String {
+        format!("{:#}", anyhow::Error::from(e))
+    }
+
+    #[test]
+    fn a_wrapped_cause_is_printed_once_in_a_chain() {
+        let bad = || WireError::TooLarge { got: 9, limit: 8 };
+        for printed in [chain(SampleError::from(bad())), chain(BatchClientError::from(bad()))] {
+            assert_eq!(printed.matches("over the limit of 8").count(), 1, "{printed}");
+        }
     }
 }

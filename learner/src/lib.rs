@@ -60,8 +60,16 @@ pub enum LearnerError {
         #[source]
         source: std::io::Error,
     },
+    /// The libtorch error is part of the message and not a source, so a printed chain names it
+    /// once; the same holds for the dataset server's wrapped errors.
     #[error("libtorch: {0}")]
-    Torch(#[from] tch::TchError),
+    Torch(tch::TchError),
+}
+
+impl From<tch::TchError> for LearnerError {
+    fn from(e: tch::TchError) -> Self {
+        LearnerError::Torch(e)
+    }
 }
 
 /// `LearnerError::Io` for `op` on `path`, as `map_err`'s argument.
@@ -118,6 +126,14 @@ mod tests {
         assert_eq!(tch::get_num_threads(), 1);
         let x = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0]).to_device(device);
         assert_eq!((&x * &x).sum(tch::Kind::Float).double_value(&[]), 14.0);
+    }
+
+    #[test]
+    fn a_libtorch_error_is_printed_once_in_a_chain() {
+        let inner = tch::TchError::Kind("no such kind".into());
+        let chain = format!("{:#}", anyhow::Error::from(LearnerError::from(inner)));
+        assert_eq!(chain.matches("no such kind").count(), 1, "{chain}");
+        assert!(chain.starts_with("libtorch: "), "{chain}");
     }
 
     #[test]
