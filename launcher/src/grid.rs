@@ -359,7 +359,8 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
     );
     offcomm_learner::init_torch(1, "cpu")?;
     let queue = Mutex::new(todo.into_iter());
-    let (tx, rx) = mpsc::channel::<Result<Vec<Row>>>();
+    // Each run's rows with the seconds it took.
+    let (tx, rx) = mpsc::channel::<Result<(Vec<Row>, f64)>>();
     let started = Instant::now();
     let mut finished = done.len() as u64;
     let mut per_cell: BTreeMap<(u32, u32), u32> = BTreeMap::new();
@@ -377,7 +378,9 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
                 }
                 let next = queue.lock().unwrap_or_else(|e| e.into_inner()).next();
                 let Some((n, p, r)) = next else { break };
-                if tx.send(one_run(g, methods, n, p, r)).is_err() {
+                let t = Instant::now();
+                let rows = one_run(g, methods, n, p, r).map(|rows| (rows, t.elapsed().as_secs_f64()));
+                if tx.send(rows).is_err() {
                     break;
                 }
             });
@@ -385,7 +388,7 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
         drop(tx);
         for result in rx {
             match result {
-                Ok(rows) => {
+                Ok((rows, secs)) => {
                     // On disk before the run counts as done: a crash of the machine loses no
                     // finished run, and a full disk stops the grid rather than dropping rows.
                     let written = rows
@@ -413,9 +416,10 @@ pub fn run(path: &Path, out: Option<&Path>, sets: &[String]) -> Result<i32> {
                         .map(|r| format!("{} {:.3} ({} steps)", r.method, r.result.accuracy, r.result.steps))
                         .collect();
                     eprintln!(
-                        "grid: [{finished}/{total}] n = {n}, p = {p}, run {}: {}",
+                        "grid: [{finished}/{total}] n = {n}, p = {p}, run {}: {} ({secs:.0} s, {:.0} s in all)",
                         rows[0].run,
-                        accs.join(", ")
+                        accs.join(", "),
+                        started.elapsed().as_secs_f64()
                     );
                     if *c == g.runs {
                         eprintln!(

@@ -252,6 +252,9 @@ fn grid_runs_tiny_resumes_and_reports(file: &Path) {
     }
     let first = offcomm(cwd.path(), &args);
     assert_success(&first);
+    // A progress line per run, with the run's own seconds and the grid's so far.
+    let log = String::from_utf8_lossy(&first.stderr);
+    let progress = log.lines().filter(|l| l.starts_with("grid: [") && l.ends_with(" s in all)")).count();
     let rows = std::fs::read_to_string(out.join("runs.csv")).unwrap();
     let cells = rows
         .lines()
@@ -261,6 +264,7 @@ fn grid_runs_tiny_resumes_and_reports(file: &Path) {
     assert!(!cells.is_empty(), "{}: no cell ran:\n{rows}", file.display());
     // every cell: 2 runs x 2 methods
     assert_eq!(rows.lines().count() - 1, cells.len() * 4, "{rows}");
+    assert_eq!(progress, cells.len() * 2, "{log}");
     let again = offcomm(cwd.path(), &args);
     assert_success(&again);
     let log = String::from_utf8_lossy(&again.stderr);
