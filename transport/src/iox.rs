@@ -41,11 +41,22 @@
 //! included). The pages are sparse: only the samples in flight are ever touched (the pool hands
 //! out the most recently freed sample first).
 //!
+//! Crashes: iceoryx2 removes what a dead process left (its node, ports, and the services only
+//! it held) when another process makes a node, opens one of those services or drops a node,
+//! and `cleanup_dead` does it on demand. Two things a process killed *while it makes* a service
+//! leaves are beyond that cleanup in iceoryx2 0.10, and we remove them ourselves:
+//! - a static config still locked for writing: every later open of the service hangs in
+//!   creation. An open that hangs removes it once it is [`ORPHAN_AGE`] old, and opens again;
+//! - a shared memory object of size 0: the dead-node cleanup waits without end to open it, in
+//!   every process that meets it. It is removed once [`UNSIZED_AGE`] old: before a node is
+//!   made or dropped, before a service is opened, and in `cleanup_dead`.
+//!
 //! Logging: iceoryx2's own log level is set to Error once per process (`IOX2_LOG_LEVEL`
 //! overrides it). Nodes are made with signal handling disabled: iceoryx2 never installs
 //! handlers for SIGINT/SIGTERM on our behalf.
 
 use std::mem::MaybeUninit;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, Once};
 use std::thread::JoinHandle;
@@ -57,10 +68,16 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, LoanError};
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::event::EventOpenOrCreateError;
-use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
-use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
+use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::builder::request_response::{
+    RequestResponseCreateError, RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
+use iceoryx2::service::messaging_pattern::MessagingPattern;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use iceoryx2::service::service_hash::ServiceHash;
 
 use crate::{Delivery, Result, TopicOpts, TransportConfig, TransportError, TransportKind, SEND_BLOCK_LIMIT};
 
@@ -89,6 +106,17 @@ const MAX_EVENT_PORTS: usize = 512;
 const ATTACH_WAIT: Duration = Duration::from_secs(1);
 /// How often `open_or_create` is retried while another process creates or removes the service.
 const FLUX_RETRIES: usize = 100;
+/// How often `open_or_create` is retried while the service hangs in creation; each try waits
+/// iceoryx2's creation timeout (1 s by default) for the creator to finish.
+const HANG_RETRIES: usize = 5;
+/// A static config still locked this long after its last write is an orphan: setting up a
+/// service takes milliseconds.
+const ORPHAN_AGE: Duration = Duration::from_secs(3);
+/// Where iceoryx2's shared memory objects live (POSIX shared memory on Linux).
+const SHM_DIR: &str = "/dev/shm";
+/// A shared memory object still of size 0 this long after it was made is an orphan: iceoryx2
+/// sizes it microseconds after it makes it.
+const UNSIZED_AGE: Duration = Duration::from_secs(1);
 
 const KIND: TransportKind = TransportKind::Iceoryx2;
 
@@ -118,21 +146,129 @@ fn init_once() {
     ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
-/// Retries `open` while iceoryx2 reports the service as in flux (`in_flux`: being created or
-/// removed by another process at this moment).
-fn retry_in_flux<T, E>(
+/// Why an `open_or_create` failed, as far as [`open_service`] cares.
+enum OpenFailure {
+    /// Another process creates or removes the service at this moment.
+    InFlux,
+    /// The service still looked half made after iceoryx2's creation timeout: its creator is
+    /// slow, or it died half way and left an [orphan](remove_orphan).
+    HangsInCreation,
+    Other,
+}
+
+/// Opens (or creates) the service `name` of messaging pattern `pattern` with `open`.
+///
+/// Retries while iceoryx2 reports the service as in flux. When it hangs in creation, removes
+/// its static config if that is an orphan (see [`remove_orphan`]) and tries again; a creator
+/// that is only slow gets `HANG_RETRIES` more creation timeouts.
+fn open_service<T, E>(
+    name: &ServiceName,
+    pattern: MessagingPattern,
     mut open: impl FnMut() -> std::result::Result<T, E>,
-    in_flux: impl Fn(&E) -> bool,
+    why: impl Fn(&E) -> OpenFailure,
 ) -> std::result::Result<T, E> {
-    let mut tries = 0;
+    let (mut flux, mut hangs) = (0, 0);
     loop {
-        match open() {
-            Err(e) if tries < FLUX_RETRIES && in_flux(&e) => {
-                tries += 1;
+        // opening cleans the service's dead nodes, which an unsized orphan would hang
+        remove_unsized_orphans();
+        let e = match open() {
+            Err(e) => e,
+            ok => return ok,
+        };
+        match why(&e) {
+            OpenFailure::InFlux if flux < FLUX_RETRIES => {
+                flux += 1;
                 std::thread::sleep(Duration::from_millis(5));
             }
-            r => return r,
+            OpenFailure::HangsInCreation if hangs < HANG_RETRIES => {
+                hangs += 1;
+                // an orphan still young (or one we may not remove: then the error stands) gets
+                // another look on the next failure
+                let _ = remove_orphan(&static_config_path(name, pattern), None);
+            }
+            _ => return Err(e),
         }
+    }
+}
+
+/// Where iceoryx2 keeps the static config of the service `name` of messaging pattern
+/// `pattern`: `<root>/<services>/<prefix><hash><suffix>`, as its static storage names it.
+fn static_config_path(name: &ServiceName, pattern: MessagingPattern) -> PathBuf {
+    let global = &Config::global_config().global;
+    let hash = ServiceHash::new::<<Svc as iceoryx2::service::Service>::ServiceNameHasher>(name, pattern);
+    let file = format!("{}{}{}", global.prefix, hash.as_str(), global.service.static_config_storage_suffix);
+    PathBuf::from(global.service_dir().to_string()).join(file)
+}
+
+/// Removes the static config at `path` if it is an orphan: still locked for writing (iceoryx2
+/// makes it read-only once the service is set up) and untouched for `ORPHAN_AGE`. A process
+/// killed while it creates a service leaves one (between creating that file and making it
+/// read-only, a write and an fsync), and iceoryx2 0.10 never removes it: its dead-node cleanup
+/// reads a locked config as "no service", so every later open of that service hangs in
+/// creation. With `namespace`, only an orphan that names a service of that namespace is removed
+/// (one killed before it wrote its contents names none). True when it was removed.
+fn remove_orphan(path: &Path, namespace: Option<&str>) -> std::io::Result<bool> {
+    match locked_config(path)? {
+        Some(age) if age >= ORPHAN_AGE && namespace.is_none_or(|ns| names_namespace(path, ns)) => {}
+        _ => return Ok(false),
+    }
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(true),
+        // another process removed it first
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// How long ago the static config at `path` was last written, if it is still locked for
+/// writing, i.e. its service is not (yet) set up.
+fn locked_config(path: &Path) -> std::io::Result<Option<Duration>> {
+    use std::os::unix::fs::PermissionsExt;
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let locked = meta.is_file() && meta.permissions().mode() & 0o200 != 0;
+    Ok(locked.then(|| meta.modified().ok().and_then(|m| m.elapsed().ok()).unwrap_or_default()))
+}
+
+/// Whether the static config at `path` is that of a service of `namespace`.
+fn names_namespace(path: &Path, namespace: &str) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|c| c.contains(&format!("service_name = \"{namespace}/")))
+}
+
+/// Removes iceoryx2's shared memory objects of size 0 that are older than `UNSIZED_AGE`, and
+/// returns how many. A process killed between making one and sizing it leaves it behind, and
+/// iceoryx2 0.10 waits without end to open a shared memory of size 0: the dead-node cleanup
+/// that making a node, opening a service or dropping a node does (for every dead node on the
+/// machine, or of the service) would then never return, in every process. An empty one still
+/// younger is waited for until it is sized (its creator is alive) or old enough to remove.
+fn remove_unsized_orphans() -> usize {
+    let prefix = Config::global_config().global.prefix.to_string();
+    let deadline = Instant::now() + 2 * UNSIZED_AGE;
+    let mut removed = 0;
+    loop {
+        let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return removed };
+        let mut young = false;
+        for entry in entries.filter_map(|e| e.ok()) {
+            if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+                continue;
+            }
+            let Ok(meta) = entry.metadata() else { continue };
+            if !meta.is_file() || meta.len() != 0 {
+                continue;
+            }
+            if meta.modified().ok().and_then(|m| m.elapsed().ok()).unwrap_or_default() < UNSIZED_AGE {
+                young = true;
+            } else if std::fs::remove_file(entry.path()).is_ok() {
+                removed += 1;
+            }
+        }
+        if !young || Instant::now() >= deadline {
+            return removed;
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -157,6 +293,18 @@ pub(crate) struct Iox {
     node: Mutex<Option<Node<Svc>>>,
 }
 
+impl Drop for Iox {
+    fn drop(&mut self) {
+        let node = self.node.get_mut().unwrap_or_else(|e| e.into_inner());
+        if node.is_some() {
+            // dropping the node (this is usually its last holder: the ports made from it go
+            // first) cleans up every dead node, which an unsized orphan would hang
+            remove_unsized_orphans();
+            *node = None;
+        }
+    }
+}
+
 impl Iox {
     pub(crate) fn new(cfg: &TransportConfig) -> Iox {
         Iox { namespace: cfg.namespace.clone(), node: Mutex::new(None) }
@@ -169,6 +317,8 @@ impl Iox {
         let mut node = self.node.lock().unwrap_or_else(|e| e.into_inner());
         if node.is_none() {
             let name = NodeName::new(&self.namespace).map_err(|e| open_err(what, e))?;
+            // making a node cleans up every dead node, which an unsized orphan would hang
+            remove_unsized_orphans();
             let made = NodeBuilder::new()
                 .name(&name)
                 .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -186,7 +336,9 @@ impl Iox {
 
     fn pubsub(&self, node: &Node<Svc>, topic: &str, delivery: Delivery) -> Result<PubSub> {
         let name = self.name(topic, "")?;
-        retry_in_flux(
+        open_service(
+            &name,
+            MessagingPattern::PublishSubscribe,
             || {
                 let b = node
                     .service_builder(&name)
@@ -208,14 +360,25 @@ impl Iox {
                 }
                 .open_or_create()
             },
-            |e| matches!(e, PublishSubscribeOpenOrCreateError::SystemInFlux),
+            |e| match e {
+                PublishSubscribeOpenOrCreateError::SystemInFlux => OpenFailure::InFlux,
+                PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                    PublishSubscribeOpenError::HangsInCreation,
+                )
+                | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+                    PublishSubscribeCreateError::HangsInCreation,
+                ) => OpenFailure::HangsInCreation,
+                _ => OpenFailure::Other,
+            },
         )
         .map_err(|e| open_err(topic, e))
     }
 
     fn events(&self, node: &Node<Svc>, what: &str, suffix: &str) -> Result<Events> {
         let name = self.name(what, suffix)?;
-        retry_in_flux(
+        open_service(
+            &name,
+            MessagingPattern::Event,
             || {
                 node.service_builder(&name)
                     .event()
@@ -224,14 +387,22 @@ impl Iox {
                     .max_nodes(MAX_NODES)
                     .open_or_create()
             },
-            |e| matches!(e, EventOpenOrCreateError::SystemInFlux),
+            |e| match e {
+                EventOpenOrCreateError::SystemInFlux => OpenFailure::InFlux,
+                EventOpenOrCreateError::EventOpenError(EventOpenError::HangsInCreation) => {
+                    OpenFailure::HangsInCreation
+                }
+                _ => OpenFailure::Other,
+            },
         )
         .map_err(|e| open_err(what, format!("event service `{suffix}`: {e:?}")))
     }
 
     fn request_response(&self, node: &Node<Svc>, service: &str) -> Result<RequestResponse> {
         let name = self.name(service, "")?;
-        retry_in_flux(
+        open_service(
+            &name,
+            MessagingPattern::RequestResponse,
             || {
                 node.service_builder(&name)
                     .request_response::<[u8], [u8]>()
@@ -242,7 +413,16 @@ impl Iox {
                     .enable_fire_and_forget_requests(false)
                     .open_or_create()
             },
-            |e| matches!(e, RequestResponseOpenOrCreateError::SystemInFlux),
+            |e| match e {
+                RequestResponseOpenOrCreateError::SystemInFlux => OpenFailure::InFlux,
+                RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                    RequestResponseOpenError::HangsInCreation,
+                )
+                | RequestResponseOpenOrCreateError::RequestResponseCreateError(
+                    RequestResponseCreateError::HangsInCreation,
+                ) => OpenFailure::HangsInCreation,
+                _ => OpenFailure::Other,
+            },
         )
         .map_err(|e| open_err(service, e))
     }
@@ -389,9 +569,13 @@ impl Iox {
     }
 }
 
-/// Removes the stale resources of the dead nodes whose name is `namespace`.
+/// Removes the stale resources of the dead nodes whose name is `namespace`, the orphaned
+/// static configs of its services (see [`remove_orphan`]) and any unsized shared memory orphan
+/// (see [`remove_unsized_orphans`]); returns how many of these it removed.
 pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
     init_once();
+    // first: iceoryx2's cleanup of a dead node that left one would never return
+    let mut removed = remove_unsized_orphans();
     let mut dead = Vec::new();
     Node::<Svc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
@@ -402,7 +586,6 @@ pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
         CallbackProgression::Continue
     })
     .map_err(|e| open_err(namespace, format!("listing nodes: {e:?}")))?;
-    let mut removed = 0;
     for view in dead {
         // Err only when another process is cleaning the same node for longer than that, or on
         // missing permissions: either way not ours to finish now
@@ -410,7 +593,31 @@ pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
             removed += 1;
         }
     }
+    // after the nodes: what their cleanup cannot remove
+    for path in static_configs()? {
+        removed += usize::from(
+            remove_orphan(&path, Some(namespace))
+                .map_err(|e| open_err(namespace, format!("removing an orphaned service config: {e}")))?,
+        );
+    }
     Ok(removed)
+}
+
+/// The static service configs on this machine (the files of iceoryx2's service directory).
+fn static_configs() -> Result<Vec<PathBuf>> {
+    let global = &Config::global_config().global;
+    let dir = PathBuf::from(global.service_dir().to_string());
+    let suffix = global.service.static_config_storage_suffix.to_string();
+    let entries = match std::fs::read_dir(&dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(open_err("services", format!("listing {}: {e}", dir.display()))),
+    };
+    Ok(entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().ends_with(&suffix)))
+        .collect())
 }
 
 /// What of `namespace` is still on this machine: its nodes (alive or dead) and its services.
@@ -438,6 +645,12 @@ pub(crate) fn leftovers(namespace: &str) -> Result<Vec<String>> {
         CallbackProgression::Continue
     })
     .map_err(|e| open_err(namespace, format!("listing services: {e:?}")))?;
+    for path in static_configs()? {
+        let locked = locked_config(&path).map_err(|e| open_err(namespace, e))?.is_some();
+        if locked && names_namespace(&path, namespace) {
+            left.push(format!("half-made service config {}", path.display()));
+        }
+    }
     Ok(left)
 }
 
@@ -635,5 +848,133 @@ impl crate::Client for IoxClient {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+    use std::time::SystemTime;
+
+    use super::*;
+
+    const OPTS: TopicOpts = TopicOpts { delivery: Delivery::Queue { depth: 4 }, initial_max_len: 64 };
+
+    fn iox(namespace: &str) -> Iox {
+        Iox::new(&TransportConfig { namespace: namespace.to_owned(), ..TransportConfig::default() })
+    }
+
+    fn namespace(test: &str) -> String {
+        format!("unit{}{test}", std::process::id())
+    }
+
+    fn path_of(namespace: &str, service: &str, pattern: MessagingPattern) -> PathBuf {
+        init_once();
+        let name = ServiceName::new(&format!("{namespace}/{service}")).unwrap();
+        static_config_path(&name, pattern)
+    }
+
+    /// Leaves at `path` what a creator killed between writing the static config and making it
+    /// read-only leaves: a locked file, last written `age` ago.
+    fn plant_orphan(path: &Path, namespace: &str, service: &str, age: Duration) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, format!("service_name = \"{namespace}/{service}\"\n")).unwrap();
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let file = std::fs::File::options().write(true).open(path).unwrap();
+        file.set_modified(SystemTime::now() - age).unwrap();
+    }
+
+    #[test]
+    fn the_static_config_path_is_where_iceoryx2_keeps_a_set_up_service() {
+        let ns = namespace("path");
+        let t = iox(&ns);
+        let sub = t.subscriber("frames", OPTS).unwrap();
+        for (service, pattern) in
+            [("frames", MessagingPattern::PublishSubscribe), ("frames/pubs", MessagingPattern::Event)]
+        {
+            let path = path_of(&ns, service, pattern);
+            assert!(path.is_file(), "no static config at {}", path.display());
+            assert_eq!(locked_config(&path).unwrap(), None, "a set-up service's config is read-only");
+            assert!(names_namespace(&path, &ns));
+        }
+        drop(sub);
+        assert!(
+            !path_of(&ns, "frames", MessagingPattern::PublishSubscribe).exists(),
+            "removed with its service"
+        );
+    }
+
+    #[test]
+    fn a_service_left_half_made_by_a_killed_creator_opens_and_delivers() {
+        let ns = namespace("reopen");
+        let orphan = path_of(&ns, "acks/0/pubs", MessagingPattern::Event);
+        plant_orphan(&orphan, &ns, "acks/0/pubs", ORPHAN_AGE * 2);
+        let t = iox(&ns);
+        let mut sub = t.subscriber("acks/0", OPTS).expect("the orphan is removed and the service made anew");
+        let mut publisher = t.publisher("acks/0", OPTS).unwrap();
+        publisher.send(b"ack").unwrap();
+        let mut got = Vec::new();
+        assert!(sub.recv(Duration::from_secs(10), &mut |f| got = f.to_vec()).unwrap());
+        assert_eq!(got, b"ack");
+        assert_eq!(locked_config(&orphan).unwrap(), None, "the service made anew is set up");
+    }
+
+    /// Makes `/dev/shm/<name>` of `len` bytes, last written `age` ago.
+    fn plant_shm(name: &str, len: usize, age: Duration) -> PathBuf {
+        let path = Path::new(SHM_DIR).join(name);
+        std::fs::write(&path, vec![0u8; len]).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o200)).unwrap();
+        let file = std::fs::File::options().write(true).open(&path).unwrap();
+        file.set_modified(SystemTime::now() - age).unwrap();
+        path
+    }
+
+    #[test]
+    fn unsized_shared_memory_is_removed_once_old_and_left_once_sized() {
+        init_once();
+        let tag = format!("{}unit{}", Config::global_config().global.prefix, std::process::id());
+        let old = plant_shm(&format!("{tag}old.dynamic"), 0, UNSIZED_AGE * 2);
+        let young = plant_shm(&format!("{tag}young.dynamic"), 0, UNSIZED_AGE / 2);
+        let live = plant_shm(&format!("{tag}live.dynamic"), 0, Duration::ZERO);
+        let sized = plant_shm(&format!("{tag}sized.dynamic"), 8, UNSIZED_AGE * 2);
+        // a live creator sizes its object a moment after making it
+        let creator = {
+            let live = live.clone();
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(100));
+                std::fs::File::options().write(true).open(&live).unwrap().set_len(64).unwrap();
+            })
+        };
+        remove_unsized_orphans();
+        creator.join().unwrap();
+        assert!(!old.exists(), "an old unsized object is an orphan");
+        assert!(!young.exists(), "a young one is waited for, then removed once old");
+        assert!(live.exists(), "one its creator sizes is left alone");
+        assert!(sized.exists(), "a sized one is left alone");
+        for p in [live, sized] {
+            std::fs::remove_file(p).unwrap();
+        }
+    }
+
+    #[test]
+    fn cleanup_removes_only_old_orphans_of_its_own_namespace() {
+        let (ns, other) = (namespace("clean"), namespace("cleanother"));
+        let old = path_of(&ns, "old", MessagingPattern::Event);
+        let young = path_of(&ns, "young", MessagingPattern::Event);
+        let foreign = path_of(&other, "old", MessagingPattern::Event);
+        plant_orphan(&old, &ns, "old", ORPHAN_AGE * 2);
+        plant_orphan(&young, &ns, "young", Duration::ZERO);
+        plant_orphan(&foreign, &other, "old", ORPHAN_AGE * 2);
+        let left = leftovers(&ns).unwrap();
+        assert_eq!(left.iter().filter(|l| l.starts_with("half-made service config")).count(), 2, "{left:?}");
+
+        assert!(cleanup_dead(&ns).unwrap() >= 1);
+        assert!(!old.exists(), "an old orphan of the namespace is removed");
+        assert!(young.exists(), "a young one may still be in the making");
+        assert!(foreign.exists(), "another namespace's is not ours to remove");
+        for p in [young, foreign] {
+            std::fs::remove_file(p).unwrap();
+        }
+        assert_eq!(leftovers(&ns).unwrap(), Vec::<String>::new());
     }
 }
