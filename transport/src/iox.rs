@@ -48,8 +48,9 @@
 //! - a static config still locked for writing: every later open of the service hangs in
 //!   creation. An open that hangs removes it once it is [`ORPHAN_AGE`] old, and opens again;
 //! - a shared memory object of size 0: the dead-node cleanup waits without end to open it, in
-//!   every process that meets it. It is removed once [`UNSIZED_AGE`] old: before a node is
-//!   made or dropped, before a service is opened, and in `cleanup_dead`.
+//!   every process that meets it. It is removed once [`UNSIZED_AGE`] old: before each endpoint
+//!   is opened (which makes the node the first time), before the node is dropped, and in
+//!   `cleanup_dead`.
 //!
 //! Logging: iceoryx2's own log level is set to Error once per process (`IOX2_LOG_LEVEL`
 //! overrides it). Nodes are made with signal handling disabled: iceoryx2 never installs
@@ -169,8 +170,6 @@ fn open_service<T, E>(
 ) -> std::result::Result<T, E> {
     let (mut flux, mut hangs) = (0, 0);
     loop {
-        // opening cleans the service's dead nodes, which an unsized orphan would hang
-        remove_unsized_orphans();
         let e = match open() {
             Err(e) => e,
             ok => return ok,
@@ -230,7 +229,12 @@ fn locked_config(path: &Path) -> std::io::Result<Option<Duration>> {
         Err(e) => return Err(e),
     };
     let locked = meta.is_file() && meta.permissions().mode() & 0o200 != 0;
-    Ok(locked.then(|| meta.modified().ok().and_then(|m| m.elapsed().ok()).unwrap_or_default()))
+    Ok(locked.then(|| since_written(&meta)))
+}
+
+/// How long ago the file of `meta` was last written (0 when the clock says the future).
+fn since_written(meta: &std::fs::Metadata) -> Duration {
+    meta.modified().ok().and_then(|m| m.elapsed().ok()).unwrap_or_default()
 }
 
 /// Whether the static config at `path` is that of a service of `namespace`.
@@ -259,7 +263,7 @@ fn remove_unsized_orphans() -> usize {
             if !meta.is_file() || meta.len() != 0 {
                 continue;
             }
-            if meta.modified().ok().and_then(|m| m.elapsed().ok()).unwrap_or_default() < UNSIZED_AGE {
+            if since_written(&meta) < UNSIZED_AGE {
                 young = true;
             } else if std::fs::remove_file(entry.path()).is_ok() {
                 removed += 1;
@@ -314,11 +318,13 @@ impl Iox {
     /// namespace, which is how [`cleanup_dead`] finds the dead nodes of this namespace.
     fn with_node<R>(&self, what: &str, f: impl FnOnce(&Node<Svc>) -> Result<R>) -> Result<R> {
         init_once();
+        // making the node cleans up every dead node, and opening a service the dead nodes of
+        // that service: an unsized orphan would hang either. Once per endpoint, not per service
+        // it opens (a topic is four) nor per retry.
+        remove_unsized_orphans();
         let mut node = self.node.lock().unwrap_or_else(|e| e.into_inner());
         if node.is_none() {
             let name = NodeName::new(&self.namespace).map_err(|e| open_err(what, e))?;
-            // making a node cleans up every dead node, which an unsized orphan would hang
-            remove_unsized_orphans();
             let made = NodeBuilder::new()
                 .name(&name)
                 .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -874,14 +880,19 @@ mod tests {
         static_config_path(&name, pattern)
     }
 
+    /// Gives the file at `path` mode `mode`, last written `age` ago.
+    fn backdate(path: &Path, mode: u32, age: Duration) {
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+        let file = std::fs::File::options().write(true).open(path).unwrap();
+        file.set_modified(SystemTime::now() - age).unwrap();
+    }
+
     /// Leaves at `path` what a creator killed between writing the static config and making it
     /// read-only leaves: a locked file, last written `age` ago.
     fn plant_orphan(path: &Path, namespace: &str, service: &str, age: Duration) {
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
         std::fs::write(path, format!("service_name = \"{namespace}/{service}\"\n")).unwrap();
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
-        let file = std::fs::File::options().write(true).open(path).unwrap();
-        file.set_modified(SystemTime::now() - age).unwrap();
+        backdate(path, 0o600, age);
     }
 
     #[test]
@@ -923,9 +934,7 @@ mod tests {
     fn plant_shm(name: &str, len: usize, age: Duration) -> PathBuf {
         let path = Path::new(SHM_DIR).join(name);
         std::fs::write(&path, vec![0u8; len]).unwrap();
-        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o200)).unwrap();
-        let file = std::fs::File::options().write(true).open(&path).unwrap();
-        file.set_modified(SystemTime::now() - age).unwrap();
+        backdate(&path, 0o200, age);
         path
     }
 

@@ -228,11 +228,11 @@ impl Transport {
     }
 
     /// Removes what dead processes of this namespace left behind (iceoryx2: stale nodes and
-    /// their shared memory, ports and publisher slots, and the config of a service whose
-    /// creator was killed half way through, once it is a few seconds old). The launcher calls it
-    /// at start and after reaping a crashed child (reap first: a zombie still counts as alive).
-    /// Returns how many dead nodes and half-made services were removed; always 0 on zenoh,
-    /// where a dead peer's session simply closes.
+    /// their shared memory, ports and publisher slots, and what a process killed while it made a
+    /// service leaves: the locked config of that service, once a few seconds old, and shared
+    /// memory still of size 0). The launcher calls it at start and after reaping a crashed child
+    /// (reap first: a zombie still counts as alive). Returns how many of these were removed;
+    /// always 0 on zenoh, where a dead peer's session simply closes.
     pub fn cleanup_dead(&self) -> Result<usize> {
         match self.cfg.kind {
             TransportKind::Iceoryx2 => iox::cleanup_dead(&self.cfg.namespace),
