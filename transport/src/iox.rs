@@ -52,6 +52,13 @@
 //!   is opened (which makes the node the first time), before the node is dropped, and in
 //!   `cleanup_dead`.
 //!
+//! A process killed while it makes its *node*, or a tag of it, leaves a node that iceoryx2's
+//! cleanup never removes: a tag file still locked for writing, which its cleanup cannot list
+//! but which keeps the node's directory from being removed (so every later node made on the
+//! machine tries that dead node again and fails), or a node whose monitor was never started,
+//! which iceoryx2 does not list at all. `cleanup_dead` removes both (see
+//! [`remove_locked_tags`] and [`remove_unstarted_nodes`]).
+//!
 //! Logging: iceoryx2's own log level is set to Error once per process (`IOX2_LOG_LEVEL`
 //! overrides it). Nodes are made with signal handling disabled: iceoryx2 never installs
 //! handlers for SIGINT/SIGTERM on our behalf.
@@ -211,16 +218,11 @@ fn remove_orphan(path: &Path, namespace: Option<&str>) -> std::io::Result<bool> 
         Some(age) if age >= ORPHAN_AGE && namespace.is_none_or(|ns| names_namespace(path, ns)) => {}
         _ => return Ok(false),
     }
-    match std::fs::remove_file(path) {
-        Ok(()) => Ok(true),
-        // another process removed it first
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
-        Err(e) => Err(e),
-    }
+    remove_if_there(path)
 }
 
-/// How long ago the static config at `path` was last written, if it is still locked for
-/// writing, i.e. its service is not (yet) set up.
+/// How long ago the static storage file at `path` (a service's config, a node's details or
+/// tag) was last written, if it is still locked for writing, i.e. not (yet) finished.
 fn locked_config(path: &Path) -> std::io::Result<Option<Duration>> {
     use std::os::unix::fs::PermissionsExt;
     let meta = match std::fs::metadata(path) {
@@ -575,9 +577,11 @@ impl Iox {
     }
 }
 
-/// Removes the stale resources of the dead nodes whose name is `namespace`, the orphaned
-/// static configs of its services (see [`remove_orphan`]) and any unsized shared memory orphan
-/// (see [`remove_unsized_orphans`]); returns how many of these it removed.
+/// Removes the stale resources of the dead nodes whose name is `namespace` (or that have no
+/// readable details, so no name), the orphaned static configs of its services (see
+/// [`remove_orphan`]), any unsized shared memory orphan (see [`remove_unsized_orphans`]) and
+/// any node left half made by a killed process (see [`remove_locked_tags`] and
+/// [`remove_unstarted_nodes`]); returns how many of these it removed.
 pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
     init_once();
     // first: iceoryx2's cleanup of a dead node that left one would never return
@@ -585,20 +589,25 @@ pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
     let mut dead = Vec::new();
     Node::<Svc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
-            if view.details().as_ref().is_some_and(|d| d.name().as_str() == namespace) {
+            // a dead node without readable details died making itself (or was half cleaned up):
+            // it is nobody's, and iceoryx2 would remove it from any process anyway
+            if view.details().as_ref().is_none_or(|d| d.name().as_str() == namespace) {
                 dead.push(view);
             }
         }
         CallbackProgression::Continue
     })
     .map_err(|e| open_err(namespace, format!("listing nodes: {e:?}")))?;
+    let io_err = |e: std::io::Error| open_err(namespace, format!("removing a dead node's files: {e}"));
     for view in dead {
+        removed += remove_locked_tags(&view.id().value().to_string()).map_err(io_err)?;
         // Err only when another process is cleaning the same node for longer than that, or on
         // missing permissions: either way not ours to finish now
         if view.blocking_remove_stale_resources(Duration::from_secs(1)).is_ok() {
             removed += 1;
         }
     }
+    removed += remove_unstarted_nodes().map_err(io_err)?;
     // after the nodes: what their cleanup cannot remove
     for path in static_configs()? {
         removed += usize::from(
@@ -607,6 +616,112 @@ pub(crate) fn cleanup_dead(namespace: &str) -> Result<usize> {
         );
     }
     Ok(removed)
+}
+
+/// iceoryx2's node directory: a directory per node (its details and tags) and its monitor files.
+fn node_dir() -> PathBuf {
+    PathBuf::from(Config::global_config().global.node_dir().to_string())
+}
+
+/// The monitor files of the node `id`; iceoryx2 reads from them whether the node is alive.
+/// The context file is made first (write-only until the monitor is started) and is the last
+/// of the three made read-only.
+fn monitor_files(id: &str) -> [PathBuf; 3] {
+    let global = &Config::global_config().global;
+    let state = format!("{}{id}{}", global.prefix, global.node.monitor_suffix);
+    let dir = node_dir();
+    [dir.join(format!("{state}_context")), dir.join(format!("{state}_owner_lock")), dir.join(state)]
+}
+
+/// Removes the tag files of the dead node `id` that are still locked for writing, and returns
+/// how many. A node writes a tag (of a service it opens, or of a port) before it registers
+/// there, and makes it read-only once written; a process killed in between leaves it locked.
+/// iceoryx2 0.10's cleanup lists only finished tags, so it never removes that file, and then
+/// cannot remove the node's directory: the cleanup fails, and is tried again, in vain, every
+/// time a node is made on this machine. A locked tag of a dead node registered nothing, so
+/// removing it loses nothing. Only for a node iceoryx2 reports dead (its monitor's lock is
+/// free): a live node may be writing its tag.
+fn remove_locked_tags(id: &str) -> std::io::Result<usize> {
+    let global = &Config::global_config().global;
+    let suffixes = [global.node.service_tag_suffix.to_string(), global.node.port_tag_suffix.to_string()];
+    let entries = match std::fs::read_dir(node_dir().join(id)) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    let mut removed = 0;
+    for entry in entries.filter_map(|e| e.ok()) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !suffixes.iter().any(|s| name.ends_with(s.as_str())) || locked_config(&entry.path())?.is_none() {
+            continue;
+        }
+        removed += usize::from(remove_if_there(&entry.path())?);
+    }
+    Ok(removed)
+}
+
+/// Removes the nodes whose maker was killed before their monitor was started, and returns how
+/// many. A node writes its details first, then starts its monitor; until the monitor's context
+/// file is read-only, iceoryx2 lists the node as not existing and never removes it. Such a node
+/// has opened nothing, so its directory holds its details at most. It is removed when that and
+/// its monitor files are all `ORPHAN_AGE` old: a live maker starts its monitor at once.
+fn remove_unstarted_nodes() -> std::io::Result<usize> {
+    use std::io::ErrorKind::{DirectoryNotEmpty, NotFound};
+    use std::os::unix::fs::PermissionsExt;
+    let global = &Config::global_config().global;
+    let details = format!("{}node{}", global.prefix, global.node.static_config_suffix);
+    // a file that is not there is as old as it gets
+    let old = |path: &Path| match std::fs::symlink_metadata(path) {
+        Ok(meta) => Ok(since_written(&meta) >= ORPHAN_AGE),
+        Err(e) if e.kind() == NotFound => Ok(true),
+        Err(e) => Err(e),
+    };
+    let entries = match std::fs::read_dir(node_dir()) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    let mut removed = 0;
+    for entry in entries.filter_map(|e| e.ok()) {
+        let (id, dir) = (entry.file_name().to_string_lossy().into_owned(), entry.path());
+        if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) || !dir.is_dir() {
+            continue;
+        }
+        let monitor = monitor_files(&id);
+        let started = match std::fs::metadata(&monitor[0]) {
+            Ok(meta) => meta.permissions().mode() & 0o777 != 0o200,
+            Err(e) if e.kind() == NotFound => false,
+            Err(e) => return Err(e),
+        };
+        let mut inside = std::fs::read_dir(&dir)?.filter_map(|e| e.ok());
+        if started || inside.any(|e| e.file_name().to_string_lossy() != details) {
+            continue;
+        }
+        let mut files = monitor.iter().cloned().chain([dir.join(&details), dir.clone()]);
+        if !files.try_fold(true, |all, path| Ok::<_, std::io::Error>(all && old(&path)?))? {
+            continue;
+        }
+        remove_if_there(&dir.join(&details))?;
+        match std::fs::remove_dir(&dir) {
+            Ok(()) => removed += 1,
+            // another process removed it first, or its maker is alive after all
+            Err(e) if matches!(e.kind(), NotFound | DirectoryNotEmpty) => continue,
+            Err(e) => return Err(e),
+        }
+        for path in &monitor {
+            remove_if_there(path)?;
+        }
+    }
+    Ok(removed)
+}
+
+/// Removes the file at `path`; false when another process removed it first.
+fn remove_if_there(path: &Path) -> std::io::Result<bool> {
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e),
+    }
 }
 
 /// The static service configs on this machine (the files of iceoryx2's service directory).
@@ -880,11 +995,48 @@ mod tests {
         static_config_path(&name, pattern)
     }
 
-    /// Gives the file at `path` mode `mode`, last written `age` ago.
+    /// Gives the file (or directory) at `path` mode `mode`, last written `age` ago.
     fn backdate(path: &Path, mode: u32, age: Duration) {
+        std::fs::File::open(path).unwrap().set_modified(SystemTime::now() - age).unwrap();
         std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
-        let file = std::fs::File::options().write(true).open(path).unwrap();
-        file.set_modified(SystemTime::now() - age).unwrap();
+    }
+
+    /// Writes `contents` to `path` with mode `mode`, last written `age` ago.
+    fn plant(path: &Path, contents: &[u8], mode: u32, age: Duration) {
+        std::fs::write(path, contents).unwrap();
+        backdate(path, mode, age);
+    }
+
+    /// A node id no real node has (all digits, as iceoryx2 names a node's directory).
+    fn node_id(test: u32) -> String {
+        let nanos = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).unwrap().subsec_nanos();
+        format!("7{test}{:010}{nanos:09}", std::process::id())
+    }
+
+    /// Held by the tests that plant what a killed process leaves or clean up: the cleanup is
+    /// of the whole machine, so one test's would remove another's planted state under it.
+    fn machine_cleanup() -> std::sync::MutexGuard<'static, ()> {
+        static LOCK: Mutex<()> = Mutex::new(());
+        LOCK.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// What iceoryx2 lists the node `id` as, if at all.
+    fn listed_as(id: &str) -> Option<&'static str> {
+        let mut state = None;
+        Node::<Svc>::list(Config::global_config(), |s| {
+            let (what, sid) = match &s {
+                NodeState::Alive(v) => ("alive", v.id().value()),
+                NodeState::Dead(v) => ("dead", v.id().value()),
+                NodeState::Inaccessible(sid) => ("inaccessible", sid.value()),
+                NodeState::Undefined(sid) => ("undefined", sid.value()),
+            };
+            if sid.to_string() == id {
+                state = Some(what);
+            }
+            CallbackProgression::Continue
+        })
+        .unwrap();
+        state
     }
 
     /// Leaves at `path` what a creator killed between writing the static config and making it
@@ -967,6 +1119,7 @@ mod tests {
 
     #[test]
     fn cleanup_removes_only_old_orphans_of_its_own_namespace() {
+        let _lock = machine_cleanup();
         let (ns, other) = (namespace("clean"), namespace("cleanother"));
         let old = path_of(&ns, "old", MessagingPattern::Event);
         let young = path_of(&ns, "young", MessagingPattern::Event);
@@ -985,5 +1138,116 @@ mod tests {
             std::fs::remove_file(p).unwrap();
         }
         assert_eq!(leftovers(&ns).unwrap(), Vec::<String>::new());
+    }
+
+    #[test]
+    fn a_dead_node_left_with_a_half_made_tag_is_removed() {
+        let _lock = machine_cleanup();
+        init_once();
+        let id = node_id(1);
+        let dir = node_dir().join(&id);
+        let [context, owner_lock, state] = monitor_files(&id);
+        // what a process killed while it wrote a tag leaves, once another one's cleanup has
+        // removed what it could: the locked tags, and the monitor of a dead process (context
+        // read-only, no lock held)
+        std::fs::create_dir_all(&dir).unwrap();
+        let prefix = Config::global_config().global.prefix.to_string();
+        let tags = [
+            dir.join(format!("{prefix}{}.service_tag", "9a".repeat(20))),
+            dir.join(format!("{prefix}{}.port_tag", 79228337336188181008147818352u128)),
+        ];
+        for tag in &tags {
+            plant(tag, b"", 0o600, Duration::ZERO);
+        }
+        plant(&context, &[0xab; 16], 0o400, Duration::ZERO);
+        plant(&owner_lock, b"", 0o600, Duration::ZERO);
+        plant(&state, b"", 0o600, Duration::ZERO);
+        assert_eq!(listed_as(&id), Some("dead"), "planted as iceoryx2 sees a dead node");
+        let view = || {
+            let mut dead = None;
+            Node::<Svc>::list(Config::global_config(), |s| {
+                if let NodeState::Dead(v) = s {
+                    if v.id().value().to_string() == id {
+                        dead = Some(v);
+                    }
+                }
+                CallbackProgression::Continue
+            })
+            .unwrap();
+            dead
+        };
+        if let Some(v) = view() {
+            // iceoryx2 alone (as every node made on the machine tries): it cannot
+            assert!(v.try_remove_stale_resources().is_err());
+            assert!(dir.exists(), "a locked tag keeps iceoryx2 from removing the node");
+        }
+
+        cleanup_dead(&namespace("halftag")).unwrap();
+        assert!(!dir.exists(), "the node's directory is removed");
+        for path in tags.iter().chain([&context, &owner_lock, &state]) {
+            assert!(!path.exists(), "{} is removed", path.display());
+        }
+    }
+
+    #[test]
+    fn a_node_killed_before_its_monitor_started_is_removed_once_old_and_a_live_one_never() {
+        let _lock = machine_cleanup();
+        let ns = namespace("unstarted");
+        let t = iox(&ns);
+        let _sub = t.subscriber("frames", OPTS).unwrap();
+        let prefix = Config::global_config().global.prefix.to_string();
+        let details = format!("{prefix}node.details");
+        // what a process killed between writing its node's details and starting its monitor
+        // leaves: old (a monitor being started, and none at all) and young
+        let plant_node = |test: u32, monitor: bool, age: Duration| {
+            let id = node_id(test);
+            let dir = node_dir().join(&id);
+            std::fs::create_dir_all(&dir).unwrap();
+            plant(&dir.join(&details), b"name = \"x\"\n", 0o400, age);
+            let [context, owner_lock, _] = monitor_files(&id);
+            if monitor {
+                plant(&context, b"", 0o200, age);
+                plant(&owner_lock, b"", 0o600, age);
+            }
+            backdate(&dir, 0o750, age);
+            (id, dir)
+        };
+        let (starting, starting_dir) = plant_node(2, true, ORPHAN_AGE * 2);
+        let (bare, bare_dir) = plant_node(3, false, ORPHAN_AGE * 2);
+        let (young, young_dir) = plant_node(4, true, Duration::ZERO);
+        for id in [&starting, &bare, &young] {
+            assert_eq!(listed_as(id), None, "iceoryx2 does not list a node whose monitor never started");
+        }
+        // a live node, its files made to look as old
+        let mut live = None;
+        Node::<Svc>::list(Config::global_config(), |s| {
+            if let NodeState::Alive(v) = &s {
+                if v.details().as_ref().is_some_and(|d| d.name().as_str() == ns) {
+                    live = Some(v.id().value().to_string());
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .unwrap();
+        let live = live.expect("this test's own node is alive");
+        let live_dir = node_dir().join(&live);
+        for entry in std::fs::read_dir(&live_dir).unwrap() {
+            let path = entry.unwrap().path();
+            let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+            backdate(&path, mode, ORPHAN_AGE * 2);
+        }
+
+        remove_unstarted_nodes().unwrap();
+        for (id, dir) in [(&starting, &starting_dir), (&bare, &bare_dir)] {
+            assert!(!dir.exists(), "an old unstarted node is removed");
+            assert!(monitor_files(id).iter().all(|p| !p.exists()), "and its monitor files");
+        }
+        assert!(young_dir.join(&details).exists(), "a young one may still be starting its monitor");
+        assert!(live_dir.join(&details).exists(), "a live node is never removed");
+        assert_eq!(listed_as(&live), Some("alive"));
+        std::fs::remove_dir_all(&young_dir).unwrap();
+        for path in monitor_files(&young) {
+            let _ = std::fs::remove_file(path);
+        }
     }
 }
