@@ -39,10 +39,16 @@
 //!
 //! A full `Queue` subscriber stalls everything its session receives from that peer (zenoh's
 //! receive task waits for room), not only its own topic.
+//!
+//! Declarations: the endpoints of one session are declared one at a time. zenoh 1.10 gives a
+//! key expression declared a second time the id of the first declaration even while that one
+//! has not yet reached the session's router, and the router drops what arrives under an id it
+//! does not know ("Route data with unknown scope"): two publishers of one topic opened at once
+//! by two threads lost every frame of one of them, about one run in fifty on a loaded machine.
 
 use std::collections::HashMap;
 use std::hash::{BuildHasher, Hasher};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use zenoh::bytes::ZBytes;
@@ -82,11 +88,19 @@ fn recv_err(topic: &str, why: impl std::fmt::Display) -> TransportError {
 pub(crate) struct Zen {
     cfg: TransportConfig,
     session: Mutex<Option<Session>>,
+    /// Held while an endpoint declares itself (see "Declarations" above).
+    declaring: Mutex<()>,
 }
 
 impl Zen {
     pub(crate) fn new(cfg: &TransportConfig) -> Zen {
-        Zen { cfg: cfg.clone(), session: Mutex::new(None) }
+        Zen { cfg: cfg.clone(), session: Mutex::new(None), declaring: Mutex::new(()) }
+    }
+
+    /// The session, and the lock to hold until the endpoint being opened is declared.
+    fn declaring(&self, what: &str) -> Result<(Session, MutexGuard<'_, ()>)> {
+        let guard = self.declaring.lock().unwrap_or_else(|e| e.into_inner());
+        Ok((self.session(what)?, guard))
     }
 
     fn config(&self, what: &str) -> Result<zenoh::Config> {
@@ -129,7 +143,7 @@ impl Zen {
     }
 
     pub(crate) fn publisher(&self, topic: &str, opts: TopicOpts) -> Result<Box<dyn crate::Publisher>> {
-        let session = self.session(topic)?;
+        let (session, _declaring) = self.declaring(topic)?;
         let key = self.key(topic);
         let publisher = session
             .declare_publisher(key.clone())
@@ -158,7 +172,7 @@ impl Zen {
     }
 
     pub(crate) fn subscriber(&self, topic: &str, opts: TopicOpts) -> Result<Box<dyn crate::Subscriber>> {
-        let session = self.session(topic)?;
+        let (session, _declaring) = self.declaring(topic)?;
         let key = self.key(topic);
         match opts.delivery {
             Delivery::Queue { depth } => {
@@ -224,7 +238,7 @@ impl Zen {
     }
 
     pub(crate) fn server(&self, service: &str, _max_len: usize) -> Result<Box<dyn crate::Server>> {
-        let session = self.session(service)?;
+        let (session, _declaring) = self.declaring(service)?;
         let queryable = session
             .declare_queryable(self.key(service))
             .with(FifoChannel::new(SERVER_QUEUE))
@@ -234,7 +248,7 @@ impl Zen {
     }
 
     pub(crate) fn client(&self, service: &str, _max_len: usize) -> Result<Box<dyn crate::Client>> {
-        let session = self.session(service)?;
+        let (session, _declaring) = self.declaring(service)?;
         let key = self.key(service);
         // only to learn whether a server is reachable; requests go through `Session::get`,
         // which takes a timeout per request
