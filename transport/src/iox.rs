@@ -644,13 +644,8 @@ fn monitor_files(id: &str) -> [PathBuf; 3] {
 fn remove_locked_tags(id: &str) -> std::io::Result<usize> {
     let global = &Config::global_config().global;
     let suffixes = [global.node.service_tag_suffix.to_string(), global.node.port_tag_suffix.to_string()];
-    let entries = match std::fs::read_dir(node_dir().join(id)) {
-        Ok(entries) => entries,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
-        Err(e) => return Err(e),
-    };
     let mut removed = 0;
-    for entry in entries.filter_map(|e| e.ok()) {
+    for entry in dir_entries(&node_dir().join(id))? {
         let name = entry.file_name().to_string_lossy().into_owned();
         if !suffixes.iter().any(|s| name.ends_with(s.as_str())) || locked_config(&entry.path())?.is_none() {
             continue;
@@ -676,13 +671,8 @@ fn remove_unstarted_nodes() -> std::io::Result<usize> {
         Err(e) if e.kind() == NotFound => Ok(true),
         Err(e) => Err(e),
     };
-    let entries = match std::fs::read_dir(node_dir()) {
-        Ok(entries) => entries,
-        Err(e) if e.kind() == NotFound => return Ok(0),
-        Err(e) => return Err(e),
-    };
     let mut removed = 0;
-    for entry in entries.filter_map(|e| e.ok()) {
+    for entry in dir_entries(&node_dir())? {
         let (id, dir) = (entry.file_name().to_string_lossy().into_owned(), entry.path());
         if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) || !dir.is_dir() {
             continue;
@@ -693,8 +683,8 @@ fn remove_unstarted_nodes() -> std::io::Result<usize> {
             Err(e) if e.kind() == NotFound => false,
             Err(e) => return Err(e),
         };
-        let mut inside = std::fs::read_dir(&dir)?.filter_map(|e| e.ok());
-        if started || inside.any(|e| e.file_name().to_string_lossy() != details) {
+        // (a directory removed meanwhile reads as empty, and its removal below finds it gone)
+        if started || dir_entries(&dir)?.iter().any(|e| e.file_name().to_string_lossy() != details) {
             continue;
         }
         let mut files = monitor.iter().cloned().chain([dir.join(&details), dir.clone()]);
@@ -715,6 +705,15 @@ fn remove_unstarted_nodes() -> std::io::Result<usize> {
     Ok(removed)
 }
 
+/// The entries of the directory `dir`; none when it does not exist (yet, or any more).
+fn dir_entries(dir: &Path) -> std::io::Result<Vec<std::fs::DirEntry>> {
+    match std::fs::read_dir(dir) {
+        Ok(entries) => Ok(entries.filter_map(|e| e.ok()).collect()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(e),
+    }
+}
+
 /// Removes the file at `path`; false when another process removed it first.
 fn remove_if_there(path: &Path) -> std::io::Result<bool> {
     match std::fs::remove_file(path) {
@@ -729,13 +728,10 @@ fn static_configs() -> Result<Vec<PathBuf>> {
     let global = &Config::global_config().global;
     let dir = PathBuf::from(global.service_dir().to_string());
     let suffix = global.service.static_config_storage_suffix.to_string();
-    let entries = match std::fs::read_dir(&dir) {
-        Ok(entries) => entries,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(open_err("services", format!("listing {}: {e}", dir.display()))),
-    };
+    let entries =
+        dir_entries(&dir).map_err(|e| open_err("services", format!("listing {}: {e}", dir.display())))?;
     Ok(entries
-        .filter_map(|e| e.ok())
+        .into_iter()
         .map(|e| e.path())
         .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().ends_with(&suffix)))
         .collect())
@@ -1020,23 +1016,32 @@ mod tests {
         LOCK.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// What iceoryx2 lists the node `id` as, if at all.
-    fn listed_as(id: &str) -> Option<&'static str> {
-        let mut state = None;
+    /// How iceoryx2 lists the node `id`, if at all.
+    fn node_state(id: &str) -> Option<NodeState<Svc>> {
+        let mut found = None;
         Node::<Svc>::list(Config::global_config(), |s| {
-            let (what, sid) = match &s {
-                NodeState::Alive(v) => ("alive", v.id().value()),
-                NodeState::Dead(v) => ("dead", v.id().value()),
-                NodeState::Inaccessible(sid) => ("inaccessible", sid.value()),
-                NodeState::Undefined(sid) => ("undefined", sid.value()),
+            let sid = match &s {
+                NodeState::Alive(v) => v.id().value(),
+                NodeState::Dead(v) => v.id().value(),
+                NodeState::Inaccessible(sid) | NodeState::Undefined(sid) => sid.value(),
             };
             if sid.to_string() == id {
-                state = Some(what);
+                found = Some(s);
             }
             CallbackProgression::Continue
         })
         .unwrap();
-        state
+        found
+    }
+
+    /// What iceoryx2 lists the node `id` as, if at all.
+    fn listed_as(id: &str) -> Option<&'static str> {
+        node_state(id).map(|s| match s {
+            NodeState::Alive(_) => "alive",
+            NodeState::Dead(_) => "dead",
+            NodeState::Inaccessible(_) => "inaccessible",
+            NodeState::Undefined(_) => "undefined",
+        })
     }
 
     /// Leaves at `path` what a creator killed between writing the static config and making it
@@ -1163,20 +1168,7 @@ mod tests {
         plant(&owner_lock, b"", 0o600, Duration::ZERO);
         plant(&state, b"", 0o600, Duration::ZERO);
         assert_eq!(listed_as(&id), Some("dead"), "planted as iceoryx2 sees a dead node");
-        let view = || {
-            let mut dead = None;
-            Node::<Svc>::list(Config::global_config(), |s| {
-                if let NodeState::Dead(v) = s {
-                    if v.id().value().to_string() == id {
-                        dead = Some(v);
-                    }
-                }
-                CallbackProgression::Continue
-            })
-            .unwrap();
-            dead
-        };
-        if let Some(v) = view() {
+        if let Some(NodeState::Dead(v)) = node_state(&id) {
             // iceoryx2 alone (as every node made on the machine tries): it cannot
             assert!(v.try_remove_stale_resources().is_err());
             assert!(dir.exists(), "a locked tag keeps iceoryx2 from removing the node");

@@ -232,9 +232,9 @@ impl Transport {
     /// service leaves: the locked config of that service, once a few seconds old, and shared
     /// memory still of size 0; and, of any namespace, the nodes whose process was killed while
     /// it made the node or one of its tags, which iceoryx2 never removes). The launcher calls
-    /// it at start and after reaping a crashed child
-    /// (reap first: a zombie still counts as alive). Returns how many of these were removed;
-    /// always 0 on zenoh, where a dead peer's session simply closes.
+    /// it at start and after reaping a crashed child (reap first: a zombie still counts as
+    /// alive). Returns how many of these were removed; always 0 on zenoh, where a dead peer's
+    /// session simply closes.
     pub fn cleanup_dead(&self) -> Result<usize> {
         match self.cfg.kind {
             TransportKind::Iceoryx2 => iox::cleanup_dead(&self.cfg.namespace),

@@ -87,20 +87,13 @@ fn recv_err(topic: &str, why: impl std::fmt::Display) -> TransportError {
 /// The zenoh side of one [`crate::Transport`] and its clones: one session, opened on first use.
 pub(crate) struct Zen {
     cfg: TransportConfig,
+    /// Also held while an endpoint declares itself (see "Declarations" above).
     session: Mutex<Option<Session>>,
-    /// Held while an endpoint declares itself (see "Declarations" above).
-    declaring: Mutex<()>,
 }
 
 impl Zen {
     pub(crate) fn new(cfg: &TransportConfig) -> Zen {
-        Zen { cfg: cfg.clone(), session: Mutex::new(None), declaring: Mutex::new(()) }
-    }
-
-    /// The session, and the lock to hold until the endpoint being opened is declared.
-    fn declaring(&self, what: &str) -> Result<(Session, MutexGuard<'_, ()>)> {
-        let guard = self.declaring.lock().unwrap_or_else(|e| e.into_inner());
-        Ok((self.session(what)?, guard))
+        Zen { cfg: cfg.clone(), session: Mutex::new(None) }
     }
 
     fn config(&self, what: &str) -> Result<zenoh::Config> {
@@ -126,16 +119,18 @@ impl Zen {
         Ok(config)
     }
 
-    fn session(&self, what: &str) -> Result<Session> {
-        let mut session = self.session.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(s) = session.as_ref() {
-            return Ok(s.clone());
+    /// The session (opened on first use) and the lock on it, to hold until the endpoint being
+    /// opened is declared.
+    fn declaring(&self, what: &str) -> Result<(Session, MutexGuard<'_, Option<Session>>)> {
+        let mut guard = self.session.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(s) = guard.as_ref() {
+            return Ok((s.clone(), guard));
         }
         let opened = zenoh::open(self.config(what)?)
             .wait()
             .map_err(|e| open_err(what, format!("opening the zenoh session: {e}")))?;
-        *session = Some(opened.clone());
-        Ok(opened)
+        *guard = Some(opened.clone());
+        Ok((opened, guard))
     }
 
     fn key(&self, what: &str) -> String {
