@@ -182,9 +182,22 @@ HIST = ("Figure 1's grid and settings (q = 2, the 15 cells, early stopping every
         "So the CPUs' float kernels differ in the last digits, and the Xeon's runs are what the same seeds give there, not what the EPYC would have given digit for digit. "
         "Test accuracy, mean +- std over the runs, fit / scratch:")
 res = set_block(res, "Figure 1's grid and settings (q = 2", HIST, False)
-# the table: report.md's 3-decimal figures, the std rounded again to 2
+# the table: report.md's 3-decimal figures (its f64 mean and std, as launcher/src/report.rs
+# mean_std computes them, formatted as Rust's {:.3} does), the std rounded again to 2
 tab = ['| n \\ p | 4 | 8 | 12 | 16 | 20 |', '|---|---|---|---|---|---|']
-fm = lambda v: f"{r(st.mean(v))} +- {round(float(r(st.stdev(v))), 2):.2f}"
+def mean_std(v):
+    m = sum(v) / len(v); return m, math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
+def fm(v):
+    m, sd = mean_std(v); return f"{m:.3f} +- {Decimal(f'{sd:.3f}').quantize(Decimal('0.01'), ROUND_HALF_UP)}"
+def _report_agrees():  # report.md must be of this runs.csv: say so if it is stale
+    rep = open(os.path.dirname(CSV) + '/report.md').read()
+    for meth, L in (('fit', F), ('scratch', S)):
+        for n, p in CELLS:
+            v = [x['accuracy'] for x in cell(L, n, p)]; m, sd = mean_std(v)
+            row = rep.split(f'**{meth}**')[1].split('**')[0].split(f'\n| {n} |')[1].split('\n')[0]
+            assert f"{m:.3f} +- {sd:.3f} (n = {len(v)})" in row, \
+                f'{meth} n = {n}, p = {p}: report.md differs from runs.csv (run offcomm report docs/data/figure7-game first)'
+_report_agrees()
 for n in (2, 4, 6, 8, 10):
     cs_ = []
     for p in (4, 8, 12, 16, 20):
