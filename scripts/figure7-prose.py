@@ -161,10 +161,12 @@ def edit_re(text, anchor, pat, repl, bullet):
     assert len(re.findall(pat, j)) == 1, (anchor, pat)
     return '\n'.join(ls[:a] + para(re.sub(pat, repl, j), bullet).split('\n') + ls[b:])
 res = edit_re(res, 'Figure 7 at 100 runs per cell, about', r'Its committed grid has [a-z-]+ runs per cell\.', f'Its committed grid has {W(K)} runs per cell.', True)
+GRIDH = f'{hrs(lo_c, 1500)}-{hrs(hi_c, 1500)}'   # the whole grid's hours of two cores, as performance.md's estimate gives them
+res = edit_re(res, 'Figure 7 at 100 runs per cell, about', r'about \d+-\d+ hours on both cores', f'about {GRIDH} hours on both cores', True)
 res = edit_re(res, 'Figure 7 (10000 episodes, `figure7-game.toml`', r'measured with [a-z-]+ runs per cell so far', f'measured with {W(K)} runs per cell so far', True)
 HIST = ("Figure 1's grid and settings (q = 2, the 15 cells, early stopping every 10 steps with a patience of 30 evaluations, at most 3000 steps) "
         "with 10000 training episodes instead of 1000 (1000 each for early stopping and the test, as before). A step costs about ten times Figure 1's, "
-        "23-1326 s per run here (both methods), so 100 runs per cell (the paper's size) is about 64-145 hours of two cores. "
+        f"23-1326 s per run here (both methods), so 100 runs per cell (the paper's size) is about {GRIDH} hours of two cores. "
         "The grid is committed in [`data/figure7-game/`](data/figure7-game/) and resumed from session to session as Figures 1 and 6 were ([data/README.md](data/README.md)). "
         f"It has **{W(K)} runs per cell** ({N} of the 1500: runs 0-{last} of every cell). "
         "One run per cell was measured first on 2026-12-20 (AMD EPYC with AVX-512, 6356 s in three parts, in `runs/`, not kept). "
@@ -314,8 +316,8 @@ T = (f"**The 3000-step limit binds at n = 10.** {len(lim)} of fit's {len(n10)} r
      "The limit is ours (`grid.max_steps`; the paper states only the patience); it keeps a run under about 25 minutes here.")
 res = set_block(res, '**The 3000-step limit binds at n = 10.**', T, True)
 NR = (f"**Not run at size.** 100 runs per cell: the {left} runs left are about {hrs(lo_c, left)}-{hrs(hi_c, left)} more hours of two cores at the {lo_c}-{hi_c} core-seconds per run that full passes have cost here. "
-      "That cost has varied by up to a factor of two between passes over the same cells on the same kind of VM (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
-      "and run 21's pass took 1.29 times pass 20's seconds per training step), for reasons we did not measure, perhaps load on the shared host. "
+      f"That cost has varied by a factor of {r(hi_c / lo_c, 1)} between full passes over the same cells on the same kind of VM (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
+      "run 21's pass took 1.29 times pass 20's seconds per training step, and run 29's, after a restart of the VM, about 1.3 times run 28's), for reasons we did not measure, perhaps load on the shared host. "
       "Every pass's wall time, core-seconds, speed and early stops, and the hours each would give for the whole grid, are in [performance.md](performance.md) "
       "(the `figure7-game` rows and the estimate after them). The committed folder resumes it.")
 res = set_block(res, '**Not run at size.**', NR, True)
@@ -333,11 +335,13 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance (a run stopped after 300 steps costs about a tenth of one that runs to 3000), and the estimate leaves them out: "
        f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {hrs(lo_c, 1500)}-{hrs(hi_c, 1500)} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
+       f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median 200 ms per training step, pass 28 155), "
        f"for reasons not measured. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
 perf = set_block(perf, "The game learner's cost per step grows with n", EST, False)
 rd = sub_re(open(ROOT + '/README.md').read(), r'has [a-z-]+ runs\nper cell so far', f'has {W(K)} runs\nper cell so far')
 dr = open(ROOT + '/docs/data/README.md').read()
 dr = sub_re(dr, r'It has \d+ runs \([a-z-]+ per cell,', f'It has {N} runs ({W(K)} per cell,')
+dr = sub_re(dr, r"Figure 1's: about \d+-\d+ hours of(\s+)two cores in all", f"Figure 1's: about {GRIDH} hours of\\1two cores in all")
 changed = 0
 for path, text in [('docs/results.md', res), ('docs/performance.md', perf), ('README.md', rd), ('docs/data/README.md', dr)]:
     old = open(ROOT + '/' + path).read()
