@@ -79,9 +79,11 @@ fail = [x for x in F if x['accuracy'] < .6]
 failcells = {(x['n'], x['p']) for x in fail}
 L = [x for x in bigF if x['accuracy'] >= .6]
 n10 = [x for x in F if x['n'] == 10]; n10fail = [x for x in fail if x['n'] == 10]
+def mean_std(v):  # as launcher/src/report.rs mean_std computes them (f64 sums, n - 1)
+    m = sum(v) / len(v); return m, math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
 def gap(n, p):
-    a = [x['accuracy'] for x in cell(F, n, p)]; c = [x['accuracy'] for x in cell(S, n, p)]
-    g = st.mean(a) - st.mean(c); return g, g / math.sqrt(st.stdev(a) ** 2 / len(a) + st.stdev(c) ** 2 / len(c)), st.stdev(c)
+    (ma, sa), (mc, sc) = (mean_std([x["accuracy"] for x in cell(rows, n, p)]) for rows in (F, S))
+    g = ma - mc; return g, g / math.sqrt(sa ** 2 / K + sc ** 2 / K), sc
 G = {c: gap(*c) for c in CELLS}
 g68 = [G[c][0] for c in CELLS if c[0] in (6, 8) and c[1] >= 8]; g10 = [G[c] for c in CELLS if c[0] == 10 and c[1] >= 8]
 assert len(g68) == 5 and len(g10) == 4
@@ -184,11 +186,9 @@ HIST = ("Figure 1's grid and settings (q = 2, the 15 cells, early stopping every
         "So the CPUs' float kernels differ in the last digits, and the Xeon's runs are what the same seeds give there, not what the EPYC would have given digit for digit. "
         "Test accuracy, mean +- std over the runs, fit / scratch:")
 res = set_block(res, "Figure 1's grid and settings (q = 2", HIST, False)
-# the table: report.md's 3-decimal figures (its f64 mean and std, as launcher/src/report.rs
-# mean_std computes them, formatted as Rust's {:.3} does), the std rounded again to 2
+# the table: report.md's 3-decimal figures (mean_std above, formatted as Rust's {:.3} does),
+# the std rounded again to 2
 tab = ['| n \\ p | 4 | 8 | 12 | 16 | 20 |', '|---|---|---|---|---|---|']
-def mean_std(v):
-    m = sum(v) / len(v); return m, math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
 def fm(v):
     m, sd = mean_std(v); return f"{m:.3f} +- {Decimal(f'{sd:.3f}').quantize(Decimal('0.01'), ROUND_HALF_UP)}"
 def _report_agrees():  # report.md must be of this runs.csv: say so if it is stale
@@ -228,9 +228,9 @@ def escape_text():
     if atl:
         parts.append(f"{W(len(atl))} stopped at the 3000-step limit still rising, their best evaluation at step {min(x['best_step'] for x in atl)}-{max(x['best_step'] for x in atl)}: {grp}")
     if pat:
-        parts.append(f"{W(len(pat))} {'was' if len(pat) == 1 else 'were'} stopped by the patience: " + andlist([f"run {x['run']} of {cname(x)} at {r(x['accuracy'])} after {x['steps']} steps (its best evaluation at step {x['best_step']})" for x in pat]))
+        parts.append(f"{W(len(pat))} {'was' if len(pat) == 1 else 'were'} stopped by the patience: " + andlist([f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps (its best evaluation at step {x['best_step']})" for x in pat]))
     return ' '.join(out) + ' ' + '; '.join(parts) + '.'
-nearT = andlist([f"run {x['run']} of {cname(x)}" for x in near]) + (' stopped just above it, at ' + andlist([f"{r(x['accuracy'])} after {x['steps']} steps" for x in near]) if near else '')
+nearT = andlist([runref(x) for x in near]) + (' stopped just above it, at ' + andlist([f"{r(x['accuracy'])} after {x['steps']} steps" for x in near]) if near else '')
 since_big = [x for x in bigS if x['run'] >= SINCE]; since_esc = [x for x in esc if x['run'] >= SINCE]
 E = ("**What ten times the data changes.** Scratch learns where at 1000 episodes it did not, but only in the smallest state spaces: "
      f"{len(s84)} of its {N} runs reach 0.84-1.00, all in the column p = 4 ({col})"
@@ -249,7 +249,7 @@ A = ("**Where we agree with the paper.** Fitting the dataset communication degra
      f"fit reaches 0.9 or more in {f90} of the {N} runs, scratch in {s90}. "
      f"Wherever n >= 6 and p >= 8 fit learned in {len(L)} of the {len(bigF)} runs ({g2(min(x['accuracy'] for x in L))}-{g2(max(x['accuracy'] for x in L))}). "
      f"It is ahead by {g2(min(g68))} to {g2(max(g68))} in the five of those nine cells at n = 6 and 8, where all its runs learned"
-     + (' but ' + andlist([f"run {x['run']} of {cname(x)}" for x in f68fail]) if f68fail else '')
+     + (' but ' + andlist([runref(x) for x in f68fail]) if f68fail else '')
      + f", and by {g2(min(g for g, _, _ in g10))} to {g2(max(g for g, _, _ in g10))} in the four at n = 10, where the failures below pull its mean down "
      f"({r(min(z for _, z, _ in g10), 1)}-{r(max(z for _, z, _ in g10), 1)} standard errors of the difference).")
 res = set_block(res, '**Where we agree with the paper.**', A, True)
@@ -273,14 +273,13 @@ part = sorted([x for x in F if (x['n'], x['p']) not in failcells and .6 <= x['ac
 assert all(x['steps'] < MAXS for x in part), part
 def partT(x):
     o = [y['accuracy'] for y in cell(F, x['n'], x['p']) if y is not x]
-    return f"run {x['run']} of {cname(x)} at {r(x['accuracy'])} after {x['steps']} steps (its other {W(len(o))} runs {g2(min(o))}-{g2(max(o))})"
+    return f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps (its other {W(len(o))} runs {g2(min(o))}-{g2(max(o))})"
 runidx = collections.Counter(x['run'] for x in n10fail); byk = collections.defaultdict(list)
 for i, c in sorted(runidx.items()): byk[c].append(i)
-cnt_w = {1: 'one', 2: 'two', 3: 'three', 4: 'four', 5: 'five'}
 idxp = []
 for c in sorted(byk, reverse=True):
     xs = byk[c]
-    idxp.append(f"{runs_of(xs)} {'failed ' if not idxp else ''}in {cnt_w[c]}" + (' each' if c == 1 and len(xs) > 1 else '') + (' of the five n = 10 cells' if not idxp else ''))
+    idxp.append(f"{runs_of(xs)} {'failed ' if not idxp else ''}in {W(c)}" + (' each' if c == 1 and len(xs) > 1 else '') + (' of the five n = 10 cells' if not idxp else ''))
 idxsent = ', '.join(idxp) + f" and the other {W(K - len(runidx))} run indices in none"
 top = max(runidx.values()); pf = len(n10fail) / len(n10)
 P = sum(math.comb(5, j) * pf ** j * (1 - pf) ** (5 - j) for j in range(top, 6)); one = round(1 / P, -1); overall = round(1 / (1 - (1 - P) ** K))
@@ -295,11 +294,11 @@ FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopp
       f"{W(len(n10fail)).capitalize()} are at n = 10, {len(n10fail)} of its {len(n10)} runs: {percell}. "
       f"The other {W(len(other))} {'is' if len(other) == 1 else 'are'} {andlist([runref(x) for x in other])}, {len(other)} of the {N - len(n10)} runs at n <= 8. "
       "Every other run of those cells learned (0.86-1.00)"
-      + (' but ' + andlist([f"run {x['run']} of {cname(x)}, which stopped part way at {r(x['accuracy'])} after {x['steps']} steps" for x in low_in_fc]) if low_in_fc else '') + ". "
+      + (' but ' + andlist([f"{runref(x)}, which stopped part way at {r(x['accuracy'])} after {x['steps']} steps" for x in low_in_fc]) if low_in_fc else '') + ". "
       + (f"In the other cells {W(len(part))} {'run was' if len(part) == 1 else 'runs were'} stopped by the patience part way, below 0.9: {andlist([partT(x) for x in part])}. " if part else '')
       + f"{idxsent[0].upper() + idxsent[1:]}. "
       "Each run draws its game, data and networks from a seed mixed from the cell and the run index, so run 8 of one cell shares nothing with run 8 of another: "
-      f"at {len(n10fail)} failures in {len(n10)}, {cnt_w[top]} or more in one pass of five cells is about a 1-in-{one:.0f} draw, about 1 in {overall} over {W(K)} passes. "
+      f"at {len(n10fail)} failures in {len(n10)}, {W(top)} or more in one pass of five cells is about a 1-in-{one:.0f} draw, about 1 in {overall} over {W(K)} passes. "
       f"So each cell's mean at n = 10 is set by how many of its runs escaped, and at {W(K)} runs per cell that count says little about any one cell; only the count over the grid does. "
       f"In the column p = 4 fit is ahead at n = 8 by {g2(g84[0])}, {'beyond' if g84[0] > g84[2] else 'within'} scratch's deviation of {g2(g84[2])} "
       f"({r(g84[1], 1)} standard errors: fit has one run that stopped near chance, at {g2(nf84[0]['accuracy'])} after {nf84[0]['steps']} steps, and {W(K - 1)} that learned; "
@@ -333,7 +332,7 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        "The committed grid's rows above give each stint's cost: 499 core-seconds per run over its first 55 runs (an AMD EPYC without AVX-512), 528-539 per full pass on the Xeon of 2026-12-23, "
        f"and {min(PASSES)}-{max(PASSES)} over the {W(len(PASSES))} full passes on AMD EPYCs with AVX-512 from 2026-12-24 (median {st.median(PASSES):.0f}). "
        f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance (a run stopped after 300 steps costs about a tenth of one that runs to 3000), and the estimate leaves them out: "
-       f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {hrs(lo_c, 1500)}-{hrs(hi_c, 1500)} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
+       f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {GRIDH} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
        f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median 200 ms per training step, pass 28 155), "
        f"for reasons not measured. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
