@@ -82,8 +82,8 @@ n10 = [x for x in F if x['n'] == 10]; n10fail = [x for x in fail if x['n'] == 10
 def mean_std(v):  # as launcher/src/report.rs mean_std computes them (f64 sums, n - 1)
     m = sum(v) / len(v); return m, math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1))
 def gap(n, p):
-    (ma, sa), (mc, sc) = (mean_std([x["accuracy"] for x in cell(rows, n, p)]) for rows in (F, S))
-    g = ma - mc; return g, g / math.sqrt(sa ** 2 / K + sc ** 2 / K), sc
+    a, c = ([x['accuracy'] for x in cell(rows, n, p)] for rows in (F, S)); (ma, sa), (mc, sc) = mean_std(a), mean_std(c)
+    g = ma - mc; return g, g / math.sqrt(sa ** 2 / len(a) + sc ** 2 / len(c)), sc
 G = {c: gap(*c) for c in CELLS}
 g68 = [G[c][0] for c in CELLS if c[0] in (6, 8) and c[1] >= 8]; g10 = [G[c] for c in CELLS if c[0] == 10 and c[1] >= 8]
 assert len(g68) == 5 and len(g10) == 4
@@ -130,6 +130,8 @@ later = sorted((int(m[0]), int(m[3])) for m in re.findall(ROWRE, perf) if int(m[
 partial = {int(m[0]) for m in re.findall(PARTRE, perf)}   # passes only partly logged: not a per-pass figure
 assert sorted([k for k, _ in later] + list(partial)) == list(range(27, K)), f'performance.md lacks the row of a pass among runs 27-{last}: give --log'
 PASSES += [v for _, v in later]
+# each full pass's median ms per training step, from the rows this script writes
+STEPMS = {int(m[0]): int(m[4]) for m in re.findall(ROWRE + r'[^|]*? a median (\d+) ms per training step', perf)}
 CHEAP = [269, 266]
 BASE = [v for v in PASSES if v not in CHEAP]; lo_c, hi_c = min(BASE), max(BASE)
 left = 1500 - N; hrs = lambda c, k: round(k * c / 7200)
@@ -316,7 +318,7 @@ T = (f"**The 3000-step limit binds at n = 10.** {len(lim)} of fit's {len(n10)} r
 res = set_block(res, '**The 3000-step limit binds at n = 10.**', T, True)
 NR = (f"**Not run at size.** 100 runs per cell: the {left} runs left are about {hrs(lo_c, left)}-{hrs(hi_c, left)} more hours of two cores at the {lo_c}-{hi_c} core-seconds per run that full passes have cost here. "
       f"That cost has varied by a factor of {r(hi_c / lo_c, 1)} between full passes over the same cells on the same kind of VM (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
-      "run 21's pass took 1.29 times pass 20's seconds per training step, and run 29's, after a restart of the VM, about 1.3 times run 28's), for reasons we did not measure, perhaps load on the shared host. "
+      f"run 21's pass took 1.29 times pass 20's seconds per training step, and run 29's, after a restart of the VM, about {r(STEPMS[29] / STEPMS[28], 1)} times run 28's), for reasons we did not measure, perhaps load on the shared host. "
       "Every pass's wall time, core-seconds, speed and early stops, and the hours each would give for the whole grid, are in [performance.md](performance.md) "
       "(the `figure7-game` rows and the estimate after them). The committed folder resumes it.")
 res = set_block(res, '**Not run at size.**', NR, True)
@@ -334,7 +336,7 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance (a run stopped after 300 steps costs about a tenth of one that runs to 3000), and the estimate leaves them out: "
        f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {GRIDH} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
-       f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median 200 ms per training step, pass 28 155, and pass 30, on the restarted VM a few hours later, 223), "
+       f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median {STEPMS[29]} ms per training step, pass 28 {STEPMS[28]}, and pass 30, on the restarted VM a few hours later, {STEPMS[30]}), "
        f"for reasons not measured. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
 perf = set_block(perf, "The game learner's cost per step grows with n", EST, False)
 rd = sub_re(open(ROOT + '/README.md').read(), r'has [a-z-]+ runs\nper cell so far', f'has {W(K)} runs\nper cell so far')
