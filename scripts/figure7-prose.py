@@ -34,6 +34,9 @@ def _fail(kind, err, tb, _hook=sys.excepthook):
 sys.excepthook = _fail
 if bool(args.log) != bool(args.session): ap.error('--log and --session go together')
 if args.lost and not args.log: ap.error('--lost needs --log')
+if args.out and not os.path.isdir(args.out): ap.error(f'--out {args.out}: no such folder')
+for flag, path in [('--log', args.log), ('--csv', args.csv)]:
+    if path and not os.path.isfile(path): ap.error(f'{flag} {path}: no such file')
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CSV = args.csv or ROOT + '/docs/data/figure7-game/runs.csv'
 _U = 'zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen'.split()
