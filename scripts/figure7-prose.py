@@ -299,7 +299,8 @@ FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopp
       f"{W(len(n10fail)).capitalize()} are at n = 10, {len(n10fail)} of its {len(n10)} runs: {percell}. "
       f"The other {W(len(other))} {'is' if len(other) == 1 else 'are'} {andlist([runref(x) for x in other])}, {len(other)} of the {N - len(n10)} runs at n <= 8. "
       "Every other run of those cells learned (0.86-1.00)"
-      + (' but ' + andlist([f"{runref(x)}, which stopped part way at {r(x['accuracy'])} after {x['steps']} steps" for x in low_in_fc]) if low_in_fc else '') + ". "
+      + ((f" but {runref(low_in_fc[0])}, which stopped part way at {r(low_in_fc[0]['accuracy'])} after {low_in_fc[0]['steps']} steps" if len(low_in_fc) == 1 else
+          f" but {W(len(low_in_fc))} that the patience stopped part way: " + andlist([f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps" for x in low_in_fc])) if low_in_fc else '') + ". "
       + (f"In the other cells {W(len(part))} {'run was' if len(part) == 1 else 'runs were'} stopped by the patience part way, below 0.9: {andlist([partT(x) for x in part])}. " if part else '')
       + f"{idxsent[0].upper() + idxsent[1:]}. "
       "Each run draws its game, data and networks from a seed mixed from the cell and the run index, so run 8 of one cell shares nothing with run 8 of another: "
@@ -339,7 +340,7 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance (a run stopped after 300 steps costs about a tenth of one that runs to 3000), and the estimate leaves them out: "
        f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {GRIDH} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
-       f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median {STEPMS[29]} ms per training step, pass 28 {STEPMS[28]}, and pass 30, on the restarted VM a few hours later, {STEPMS[30]}), "
+       f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median {STEPMS[29]} ms per training step, pass 28 {STEPMS[28]}, pass 30, on the restarted VM a few hours later, {STEPMS[30]}, and pass 31, on the same VM in the next session, {STEPMS[31]}), "
        f"for reasons not measured. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
 perf = set_block(perf, "The game learner's cost per step grows with n", EST, False)
 rd = sub_re(open(ROOT + '/README.md').read(), r'has [a-z-]+ runs\nper cell so far', f'has {W(K)} runs\nper cell so far')
