@@ -63,6 +63,7 @@ CELLS = sorted({(x['n'], x['p']) for x in F})
 MAXS = 3000; SINCE = 15   # the step limit; the pass from which the prose counts what each pass added
 cname = lambda x: f"n = {x['n']}, p = {x['p']}"
 runref = lambda x: f"run {x['run']} of {cname(x)}"
+stopped = lambda x: f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps"
 
 # ---- figures ----
 f90 = sum(x['accuracy'] >= .9 for x in F); s90 = sum(x['accuracy'] >= .9 for x in S)
@@ -233,7 +234,7 @@ def escape_text():
     if atl:
         parts.append(f"{W(len(atl))} stopped at the 3000-step limit still rising, their best evaluation at step {min(x['best_step'] for x in atl)}-{max(x['best_step'] for x in atl)}: {grp}")
     if pat:
-        parts.append(f"{W(len(pat))} {'was' if len(pat) == 1 else 'were'} stopped by the patience: " + andlist([f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps (its best evaluation at step {x['best_step']})" for x in pat]))
+        parts.append(f"{W(len(pat))} {'was' if len(pat) == 1 else 'were'} stopped by the patience: " + andlist([f"{stopped(x)} (its best evaluation at step {x['best_step']})" for x in pat]))
     return ' '.join(out) + ' ' + '; '.join(parts) + '.'
 nearT = andlist([runref(x) for x in near]) + (' stopped just above it, at ' + andlist([f"{r(x['accuracy'])} after {x['steps']} steps" for x in near]) if near else '')
 since_big = [x for x in bigS if x['run'] >= SINCE]; since_esc = [x for x in esc if x['run'] >= SINCE]
@@ -278,7 +279,7 @@ part = sorted([x for x in F if (x['n'], x['p']) not in failcells and .6 <= x['ac
 assert all(x['steps'] < MAXS for x in part), part
 def partT(x):
     o = [y['accuracy'] for y in cell(F, x['n'], x['p']) if y is not x]
-    return f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps (its other {W(len(o))} runs {g2(min(o))}-{g2(max(o))})"
+    return f"{stopped(x)} (its other {W(len(o))} runs {g2(min(o))}-{g2(max(o))})"
 runidx = collections.Counter(x['run'] for x in n10fail); byk = collections.defaultdict(list)
 for i, c in sorted(runidx.items()): byk[c].append(i)
 idxp = []
@@ -299,8 +300,7 @@ FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopp
       f"{W(len(n10fail)).capitalize()} are at n = 10, {len(n10fail)} of its {len(n10)} runs: {percell}. "
       f"The other {W(len(other))} {'is' if len(other) == 1 else 'are'} {andlist([runref(x) for x in other])}, {len(other)} of the {N - len(n10)} runs at n <= 8. "
       "Every other run of those cells learned (0.86-1.00)"
-      + ((f" but {runref(low_in_fc[0])}, which stopped part way at {r(low_in_fc[0]['accuracy'])} after {low_in_fc[0]['steps']} steps" if len(low_in_fc) == 1 else
-          f" but {W(len(low_in_fc))} that the patience stopped part way: " + andlist([f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps" for x in low_in_fc])) if low_in_fc else '') + ". "
+      + (f" but {W(len(low_in_fc))} that the patience stopped part way: {andlist([stopped(x) for x in low_in_fc])}" if low_in_fc else '') + ". "
       + (f"In the other cells {W(len(part))} {'run was' if len(part) == 1 else 'runs were'} stopped by the patience part way, below 0.9: {andlist([partT(x) for x in part])}. " if part else '')
       + f"{idxsent[0].upper() + idxsent[1:]}. "
       "Each run draws its game, data and networks from a seed mixed from the cell and the run index, so run 8 of one cell shares nothing with run 8 of another: "
