@@ -39,6 +39,8 @@ for flag, path in [('--log', args.log), ('--csv', args.csv)]:
     if path and not os.path.isfile(path): ap.error(f'{flag} {path}: no such file')
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CSV = args.csv or ROOT + '/docs/data/figure7-game/runs.csv'
+REPORT = os.path.join(os.path.dirname(CSV), 'report.md')   # offcomm report's summary of the same runs
+if not os.path.isfile(REPORT): ap.error(f'{REPORT}: no such file (run offcomm report on the folder of {CSV} first)')
 _U = 'zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen'.split()
 _T = {2: 'twenty', 3: 'thirty', 4: 'forty', 5: 'fifty', 6: 'sixty', 7: 'seventy', 8: 'eighty', 9: 'ninety'}
 def W(k): return _U[k] if k < 20 else _T[k // 10] + ('-' + _U[k % 10] if k % 10 else '')
@@ -198,7 +200,7 @@ tab = ['| n \\ p | 4 | 8 | 12 | 16 | 20 |', '|---|---|---|---|---|---|']
 def fm(v):
     m, sd = mean_std(v); return f"{m:.3f} +- {Decimal(f'{sd:.3f}').quantize(Decimal('0.01'), ROUND_HALF_UP)}"
 def _report_agrees():  # report.md must be of this runs.csv: say so if it is stale
-    rep = open(os.path.dirname(CSV) + '/report.md').read()
+    rep = open(REPORT).read()
     for meth, L in (('fit', F), ('scratch', S)):
         for n, p in CELLS:
             v = [x['accuracy'] for x in cell(L, n, p)]; m, sd = mean_std(v)
