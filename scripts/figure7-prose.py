@@ -275,7 +275,7 @@ def failgroup(xs):
     return andlist(out)
 percell = andlist([f"{runs_of([x['run'] for x in cell(n10fail, 10, p)])} of p = {p}" for p in (4, 8, 12, 16, 20) if cell(n10fail, 10, p)])
 other = sorted([x for x in fail if x['n'] != 10], key=lambda x: (x['n'], x['p'], x['run']))
-low_in_fc = [x for x in F if (x['n'], x['p']) in failcells and .6 <= x['accuracy'] < .86]
+low_in_fc = sorted([x for x in F if (x['n'], x['p']) in failcells and .6 <= x['accuracy'] < .86], key=lambda x: (x['n'], x['p'], x['run']))
 assert all(x['steps'] < MAXS for x in low_in_fc), low_in_fc
 part = sorted([x for x in F if (x['n'], x['p']) not in failcells and .6 <= x['accuracy'] < .9], key=lambda x: (x['n'], x['p'], x['run']))
 assert all(x['steps'] < MAXS for x in part), part
@@ -293,7 +293,13 @@ top = max(runidx.values()); pf = len(n10fail) / len(n10)
 P = sum(math.comb(5, j) * pf ** j * (1 - pf) ** (5 - j) for j in range(top, 6)); one = round(1 / P, -1); overall = round(1 / (1 - (1 - P) ** K))
 f84 = cell(F, 8, 4); nf84 = [x for x in f84 if x['accuracy'] < .9]; s84c = cell(S, 8, 4)
 l8 = [x for x in s84c if x['accuracy'] >= .84]; u8 = [x for x in s84c if x['accuracy'] < .84]
-assert {x['steps'] for x in l8} == {MAXS} and len(nf84) == 1
+l8m = [x for x in l8 if x['steps'] == MAXS]; l8p = [x for x in l8 if x['steps'] < MAXS]   # learned at the limit / stopped by the patience
+assert l8m and len(nf84) == 1
+def stepr(xs): a, b = min(x['steps'] for x in xs), max(x['steps'] for x in xs); return f"{a}" if a == b else f"{a}-{b}"
+l8A = ('all at the 3000-step limit' if not l8p else f"{W(len(l8m))} at the 3000-step limit and {W(len(l8p))} that the patience stopped at {stepr(l8p)} steps")
+l8B = (f"the {W(len(l8))} runs that learned all at the limit, best at {min(x['best_step'] for x in l8)}-{max(x['best_step'] for x in l8)} steps" if not l8p else
+       f"its {W(len(l8m))} runs that learned at the limit, best at {min(x['best_step'] for x in l8m)}-{max(x['best_step'] for x in l8m)} steps; "
+       f"the patience stopped {andlist([stopped(x) for x in l8p])}")
 h = [x for x in cell(S, 10, 4) if x['accuracy'] >= .8]; assert {x['steps'] for x in h} == {MAXS}
 g24, g84, g104 = G[(2, 4)], G[(8, 4)], G[(10, 4)]
 FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopped after {min(x['steps'] for x in fail)}-{max(x['steps'] for x in fail)} steps at chance: "
@@ -310,7 +316,7 @@ FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopp
       f"So each cell's mean at n = 10 is set by how many of its runs escaped, and at {W(K)} runs per cell that count says little about any one cell; only the count over the grid does. "
       f"In the column p = 4 fit is ahead at n = 8 by {g2(g84[0])}, {'beyond' if g84[0] > g84[2] else 'within'} scratch's deviation of {g2(g84[2])} "
       f"({r(g84[1], 1)} standard errors: fit has one run that stopped near chance, at {g2(nf84[0]['accuracy'])} after {nf84[0]['steps']} steps, and {W(K - 1)} that learned; "
-      f"scratch has {W(len(l8))} that learned, all at the 3000-step limit, and {W(len(u8))} at {g2(min(x['accuracy'] for x in u8))}-{g2(max(x['accuracy'] for x in u8))} after {min(x['steps'] for x in u8)}-{max(x['steps'] for x in u8)} steps), "
+      f"scratch has {W(len(l8))} that learned, {l8A}, and {W(len(u8))} at {g2(min(x['accuracy'] for x in u8))}-{g2(max(x['accuracy'] for x in u8))} after {min(x['steps'] for x in u8)}-{max(x['steps'] for x in u8)} steps), "
       f"and at n = 10 by {g2(g104[0])} ({r(g104[1], 1)} standard errors), where {W(len(h))} of scratch's {W(K)} runs reached {g2(min(x['accuracy'] for x in h))}-{g2(max(x['accuracy'] for x in h))} at the step limit. "
       f"At n = 2 the gap is {g2(g24[0])} ({r(g24[1], 1)} standard errors), scratch's {W(len(n2miss))} failures.")
 res = set_block(res, '**Where fit fails.**', FF, True)
@@ -318,7 +324,7 @@ lim = [x for x in n10 if x['steps'] >= MAXS]; lastb = [x for x in lim if x['step
 T = (f"**The 3000-step limit binds at n = 10.** {len(lim)} of fit's {len(n10)} runs at n = 10 ran to the limit, {len(lastb)} of them with their best evaluation in their last 100 steps "
      f"({g2(min(x['accuracy'] for x in lastb))}-{g2(max(x['accuracy'] for x in lastb))}): still rising when stopped. "
      "So fit's accuracy at n = 10 where it learned is what 3000 steps reach, not where it converges; "
-     f"the same holds for scratch at n = 8, p = 4 (the {W(len(l8))} runs that learned all at the limit, best at {min(x['best_step'] for x in l8)}-{max(x['best_step'] for x in l8)} steps) "
+     f"the same holds for scratch at n = 8, p = 4 ({l8B}) "
      f"and at n = 10, p = 4 (its {W(len(h))} at {g2(min(x['accuracy'] for x in h))}-{g2(max(x['accuracy'] for x in h))}, best at {min(x['best_step'] for x in h)}-{max(x['best_step'] for x in h)}). "
      "The limit is ours (`grid.max_steps`; the paper states only the patience); it keeps a run under about 25 minutes here.")
 res = set_block(res, '**The 3000-step limit binds at n = 10.**', T, True)
