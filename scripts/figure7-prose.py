@@ -65,7 +65,8 @@ CELLS = sorted({(x['n'], x['p']) for x in F})
 MAXS = 3000; SINCE = 15   # the step limit; the pass from which the prose counts what each pass added
 cname = lambda x: f"n = {x['n']}, p = {x['p']}"
 runref = lambda x: f"run {x['run']} of {cname(x)}"
-stopped = lambda x: f"{runref(x)} at {r(x['accuracy'])} after {x['steps']} steps"
+reached = lambda x: f"{r(x['accuracy'])} after {x['steps']} steps"
+stopped = lambda x: f"{runref(x)} at {reached(x)}"
 
 # ---- figures ----
 f90 = sum(x['accuracy'] >= .9 for x in F); s90 = sum(x['accuracy'] >= .9 for x in S)
@@ -238,7 +239,7 @@ def escape_text():
     if pat:
         parts.append(f"{W(len(pat))} {'was' if len(pat) == 1 else 'were'} stopped by the patience: " + andlist([f"{stopped(x)} (its best evaluation at step {x['best_step']})" for x in pat]))
     return ' '.join(out) + ' ' + '; '.join(parts) + '.'
-nearT = andlist([runref(x) for x in near]) + (' stopped just above it, at ' + andlist([f"{r(x['accuracy'])} after {x['steps']} steps" for x in near]) if near else '')
+nearT = andlist([runref(x) for x in near]) + (' stopped just above it, at ' + andlist([reached(x) for x in near]) if near else '')
 since_big = [x for x in bigS if x['run'] >= SINCE]; since_esc = [x for x in esc if x['run'] >= SINCE]
 E = ("**What ten times the data changes.** Scratch learns where at 1000 episodes it did not, but only in the smallest state spaces: "
      f"{len(s84)} of its {N} runs reach 0.84-1.00, all in the column p = 4 ({col})"
@@ -297,9 +298,9 @@ l8m = [x for x in l8 if x['steps'] == MAXS]; l8p = [x for x in l8 if x['steps'] 
 assert l8m and len(nf84) == 1
 def stepr(xs): a, b = min(x['steps'] for x in xs), max(x['steps'] for x in xs); return f"{a}" if a == b else f"{a}-{b}"
 l8A = ('all at the 3000-step limit' if not l8p else f"{W(len(l8m))} at the 3000-step limit and {W(len(l8p))} that the patience stopped at {stepr(l8p)} steps")
-l8B = (f"the {W(len(l8))} runs that learned all at the limit, best at {min(x['best_step'] for x in l8)}-{max(x['best_step'] for x in l8)} steps" if not l8p else
-       f"its {W(len(l8m))} runs that learned at the limit, best at {min(x['best_step'] for x in l8m)}-{max(x['best_step'] for x in l8m)} steps; "
-       f"the patience stopped {andlist([stopped(x) for x in l8p])}")
+b8 = f"best at {min(x['best_step'] for x in l8m)}-{max(x['best_step'] for x in l8m)} steps"   # l8m is all of l8 while l8p is empty
+l8B = (f"the {W(len(l8))} runs that learned all at the limit, {b8}" if not l8p else
+       f"its {W(len(l8m))} runs that learned at the limit, {b8}; the patience stopped {andlist([stopped(x) for x in l8p])}")
 h = [x for x in cell(S, 10, 4) if x['accuracy'] >= .8]; assert {x['steps'] for x in h} == {MAXS}
 g24, g84, g104 = G[(2, 4)], G[(8, 4)], G[(10, 4)]
 FF = (f"**Where fit fails.** {W(len(fail)).capitalize()} of fit's {N} runs stopped after {min(x['steps'] for x in fail)}-{max(x['steps'] for x in fail)} steps at chance: "
