@@ -133,12 +133,13 @@ if args.log:
 # per-run cost of the full passes on the AMD EPYCs from 2026-12-24: runs 8-26 as their rows tell
 # them (several formats), later passes from the rows this script writes
 PASSES = [269, 309, 306, 337, 326, 346, 266, 329, 328, 356, 324, 337, 379, 525, 449, 414, 391, 605, 464]
-later = sorted((int(m[0]), int(m[3])) for m in re.findall(ROWRE, perf) if int(m[0]) >= 27)
+# each pass's row, with the median ms per training step where the row gives one (those this script writes)
+ROWS = re.findall(ROWRE + r'(?:[^|]*? a median (\d+) ms per training step)?', perf)
+later = sorted((int(m[0]), int(m[3])) for m in ROWS if int(m[0]) >= 27)
 partial = {int(m[0]) for m in re.findall(PARTRE, perf)}   # passes only partly logged: not a per-pass figure
 assert sorted([k for k, _ in later] + list(partial)) == list(range(27, K)), f'performance.md lacks the row of a pass among runs 27-{last}: give --log'
 PASSES += [v for _, v in later]
-# each full pass's median ms per training step, from the rows this script writes
-STEPMS = {int(m[0]): int(m[4]) for m in re.findall(ROWRE + r'[^|]*? a median (\d+) ms per training step', perf)}
+STEPMS = {int(m[0]): int(m[4]) for m in ROWS if m[4]}
 CHEAP = [269, 266]
 BASE = [v for v in PASSES if v not in CHEAP]; lo_c, hi_c = min(BASE), max(BASE)
 left = 1500 - N; hrs = lambda c, k: round(k * c / 7200)
