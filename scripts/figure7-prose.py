@@ -142,6 +142,16 @@ PASSES += [v for _, v in later]
 STEPMS = {int(m[0]): int(m[4]) for m in ROWS if m[4]}
 CHEAP = [269, 266]
 BASE = [v for v in PASSES if v not in CHEAP]; lo_c, hi_c = min(BASE), max(BASE)
+# the dearest full passes from 28 on, down to the first that had a fit run stop early at chance
+NOEARLY = {int(k) for k in re.findall(r'run (\d+) of all 15 cells \(\d+ in all[^|]*\|[^|]*no fit run stopped early at chance', perf)}
+dear = []
+for k, v in sorted(later, key=lambda kv: -kv[1]):
+    if k not in NOEARLY: break
+    dear.append(k)
+if dear and dict(later)[dear[0]] != hi_c: dear = []
+DEAR = (f"the {W(len(dear)) + ' ' if len(dear) > 1 else ''}dearest pass{'es' if len(dear) > 1 else ''}, {andlist([str(k) for k in sorted(dear)])}, "
+        "had no fit run stop early at chance")
+TENTH = 'a run stopped after 300 steps costs about a tenth of one that runs to 3000'
 left = 1500 - N; hrs = lambda c, k: round(k * c / 7200)
 print('runs per cell', K, 'f90', f90, 's90', s90, 's84', len(s84), dict(c84), 'chance', len(ch), 'near', len(near), 'esc', len(esc), 'learned', len(L), len(bigF), 'fail', len(fail), len(n10fail))
 
@@ -331,7 +341,9 @@ T = (f"**The 3000-step limit binds at n = 10.** {len(lim)} of fit's {len(n10)} r
      "The limit is ours (`grid.max_steps`; the paper states only the patience); it keeps a run under about 25 minutes here.")
 res = set_block(res, '**The 3000-step limit binds at n = 10.**', T, True)
 NR = (f"**Not run at size.** 100 runs per cell: the {left} runs left are about {hrs(lo_c, left)}-{hrs(hi_c, left)} more hours of two cores at the {lo_c}-{hi_c} core-seconds per run that full passes have cost here. "
-      f"That cost has varied by a factor of {r(hi_c / lo_c, 1)} between full passes over the same cells on the same kind of VM (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
+      f"That cost has varied by a factor of {r(hi_c / lo_c, 1)} between full passes over the same cells on the same kind of VM"
+      + (f". Part of it is the early stops: {TENTH}, and {DEAR}. Part is the seconds per training step, which varied" if dear else '')
+      + " (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
       f"run 21's pass took 1.29 times pass 20's seconds per training step, and run 29's, after a restart of the VM, about {r(STEPMS[29] / STEPMS[28], 1)} times run 28's), for reasons we did not measure, perhaps load on the shared host. "
       "Every pass's wall time, core-seconds, speed and early stops, and the hours each would give for the whole grid, are in [performance.md](performance.md) "
       "(the `figure7-game` rows and the estimate after them). The committed folder resumes it.")
@@ -347,11 +359,11 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        "so its 100 runs per cell would take about 290 hours of one core, 145 of two (part of it ran beside builds and a CI run). "
        "The committed grid's rows above give each stint's cost: 499 core-seconds per run over its first 55 runs (an AMD EPYC without AVX-512), 528-539 per full pass on the Xeon of 2026-12-23, "
        f"and {min(PASSES)}-{max(PASSES)} over the {W(len(PASSES))} full passes on AMD EPYCs with AVX-512 from 2026-12-24 (median {st.median(PASSES):.0f}). "
-       f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance (a run stopped after 300 steps costs about a tenth of one that runs to 3000), and the estimate leaves them out: "
+       f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance ({TENTH}), and the estimate leaves them out: "
        f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {GRIDH} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
        f"and by {r(hi_c / lo_c, 1)} between full passes on VMs of the same kind (pass 29, after a restart of the VM, took a median {STEPMS[29]} ms per training step, pass 28 {STEPMS[28]}, pass 30, on the restarted VM a few hours later, {STEPMS[30]}, and pass 31, on the same VM in the next session, {STEPMS[31]}), "
-       f"for reasons not measured. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
+       f"for reasons not measured{' beyond the early stops: ' + DEAR if dear else ''}. Its folder is committed too (`docs/data/figure7-game/`), with {W(K)} runs per cell so far.")
 perf = set_block(perf, "The game learner's cost per step grows with n", EST, False)
 rd = sub_re(open(ROOT + '/README.md').read(), r'has [a-z-]+ runs\nper cell so far', f'has {W(K)} runs\nper cell so far')
 dr = open(ROOT + '/docs/data/README.md').read()
