@@ -13,7 +13,7 @@ that pass's row to performance.md first.
 
 Only the standard library; run it after `offcomm report docs/data/figure7-game`.
 """
-import argparse, csv, difflib, re, os, sys, math, statistics as st, textwrap, collections
+import argparse, csv, difflib, re, os, sys, math, itertools, statistics as st, textwrap, collections
 from decimal import Decimal, ROUND_HALF_UP
 ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
 ap.add_argument('--log', help="the sweep's log of the pass to add a performance.md row for")
@@ -133,21 +133,20 @@ if args.log:
 # per-run cost of the full passes on the AMD EPYCs from 2026-12-24: runs 8-26 as their rows tell
 # them (several formats), later passes from the rows this script writes
 PASSES = [269, 309, 306, 337, 326, 346, 266, 329, 328, 356, 324, 337, 379, 525, 449, 414, 391, 605, 464]
-# each pass's row, with the median ms per training step where the row gives one (those this script writes)
-ROWS = re.findall(ROWRE + r'(?:[^|]*? a median (\d+) ms per training step)?', perf)
+# each pass's row, with how many fit runs stopped early at chance ('no', 'one', ...) and the median ms per
+# training step where the row gives them (those this script writes)
+ROWS = re.findall(ROWRE + r'(?:[^|]*?; ([a-z]+) fit runs? stopped early at chance)?(?:[^|]*? a median (\d+) ms per training step)?', perf)
 later = sorted((int(m[0]), int(m[3])) for m in ROWS if int(m[0]) >= 27)
 partial = {int(m[0]) for m in re.findall(PARTRE, perf)}   # passes only partly logged: not a per-pass figure
 assert sorted([k for k, _ in later] + list(partial)) == list(range(27, K)), f'performance.md lacks the row of a pass among runs 27-{last}: give --log'
 PASSES += [v for _, v in later]
-STEPMS = {int(m[0]): int(m[4]) for m in ROWS if m[4]}
+STEPMS = {int(m[0]): int(m[5]) for m in ROWS if m[5]}
 CHEAP = [269, 266]
 BASE = [v for v in PASSES if v not in CHEAP]; lo_c, hi_c = min(BASE), max(BASE)
-# the dearest full passes from 28 on, down to the first that had a fit run stop early at chance
-NOEARLY = {int(k) for k in re.findall(r'run (\d+) of all 15 cells \(\d+ in all[^|]*\|[^|]*no fit run stopped early at chance', perf)}
-dear = []
-for k, v in sorted(later, key=lambda kv: -kv[1]):
-    if k not in NOEARLY: break
-    dear.append(k)
+# the dearest full passes from 28 on, down to the first that had a fit run stop early at chance, while
+# the dearest of all is among them
+NOEARLY = {int(m[0]) for m in ROWS if m[4] == 'no'}
+dear = list(itertools.takewhile(lambda k: k in NOEARLY, [k for k, _ in sorted(later, key=lambda kv: -kv[1])]))
 if dear and dict(later)[dear[0]] != hi_c: dear = []
 DEAR = (f"the {W(len(dear)) + ' ' if len(dear) > 1 else ''}dearest pass{'es' if len(dear) > 1 else ''}, {andlist([str(k) for k in sorted(dear)])}, "
         "had no fit run stop early at chance")
