@@ -342,8 +342,9 @@ res = set_block(res, '**The 3000-step limit binds at n = 10.**', T, True)
 NR = (f"**Not run at size.** 100 runs per cell: the {left} runs left are about {hrs(lo_c, left)}-{hrs(hi_c, left)} more hours of two cores at the {lo_c}-{hi_c} core-seconds per run that full passes have cost here. "
       f"That cost has varied by a factor of {r(hi_c / lo_c, 1)} between full passes over the same cells on the same kind of VM"
       + (f". Part of it is the early stops: {TENTH}, and {DEAR}. Part is the seconds per training step, which varied" if dear else '')
-      + " (on 2026-12-24 the same kind of runs cost a sixth to a third less a few hours later, "
-      f"run 21's pass took 1.29 times pass 20's seconds per training step, and run 29's, after a restart of the VM, about {r(STEPMS[29] / STEPMS[28], 1)} times run 28's), for reasons we did not measure, perhaps load on the shared host. "
+      + " (on 2026-12-24 the full passes in which no fit run stopped early at chance cost a sixth to over a quarter less per run "
+      "in the ten hours after run 7's, which had none: 306-356 core-seconds against about 425 with its n = 2 run, from the session before, added; "
+      f"run 21's pass took 1.29 times pass 20's seconds per training step; and run 29's, after a restart of the VM, about {r(STEPMS[29] / STEPMS[28], 1)} times run 28's), for reasons we did not measure, perhaps load on the shared host. "
       "Every pass's wall time, core-seconds, speed and early stops, and the hours each would give for the whole grid, are in [performance.md](performance.md) "
       "(the `figure7-game` rows and the estimate after them). The committed folder resumes it.")
 res = set_block(res, '**Not run at size.**', NR, True)
