@@ -127,9 +127,9 @@ if args.log:
            + (f"| {WALL} s, 2 at a time; the pass summed to {cs} core-seconds, {per} per run (" if whole else
               f"| {WALL} s, 2 at a time; these {W(nl)} runs summed to {cs} core-seconds, {per} per run, not a whole pass's figure (")
            + f"{int(min(secs))} s at n = {lo_n}{'' if lo_n == '2' else ', p = ' + lo_p} to {int(max(secs))} s at n = {hi_n}, p = {hi_p}; {early}; "
-           f"a median {msmed:.0f} ms per training step of either method over the {W(nl) if not whole else 15} cells, {ms[0]:.0f}-{ms[-1]:.0f}) | nothing but editors |")
+           f"a median {r(msmed, 0)} ms per training step of either method over the {W(nl) if not whole else 15} cells, {r(ms[0], 0)}-{r(ms[-1], 0)}) | nothing but editors |")
     pl.insert(i[0] + 1, row); perf = '\n'.join(pl)
-    print(f'pass of run {last}: {WALL} s wall, {cs} core-seconds, {per} per run, median {msmed:.0f} ms per step')
+    print(f'pass of run {last}: {WALL} s wall, {cs} core-seconds, {per} per run, median {r(msmed, 0)} ms per step')
 # per-run cost of the full passes on the AMD EPYCs from 2026-12-24: runs 8-26 as their rows tell
 # them (several formats), later passes from the rows this script writes
 PASSES = [269, 309, 306, 337, 326, 346, 266, 329, 328, 356, 324, 337, 379, 525, 449, 414, 391, 605, 464]
@@ -358,7 +358,7 @@ EST = ("The game learner's cost per step grows with n (n MLP pairs) and is arith
        "Figure 7 (10000 episodes) costs about ten times as much per step: one run per cell took about 10400 core-seconds (the three 2026-12-20 rows above), "
        "so its 100 runs per cell would take about 290 hours of one core, 145 of two (part of it ran beside builds and a CI run). "
        "The committed grid's rows above give each stint's cost: 499 core-seconds per run over its first 55 runs (an AMD EPYC without AVX-512), 528-539 per full pass on the Xeon of 2026-12-23, "
-       f"and {min(PASSES)}-{max(PASSES)} over the {W(len(PASSES))} full passes on AMD EPYCs with AVX-512 from 2026-12-24 (median {st.median(PASSES):.0f}). "
+       f"and {min(PASSES)}-{max(PASSES)} over the {W(len(PASSES))} full passes on AMD EPYCs with AVX-512 from 2026-12-24 (median {r(st.median(PASSES), 0)}). "
        f"The two cheapest, {CHEAP[0]} and {CHEAP[1]}, were passes in which four and two of fit's runs at n = 10 stopped early at chance ({TENTH}), and the estimate leaves them out: "
        f"at {lo_c}-{hi_c} core-seconds per run the whole grid is about {GRIDH} hours of two cores, and the {left} runs left about {hrs(lo_c, left)}-{hrs(hi_c, left)} more. "
        "The same cells' cost has varied by up to a factor of two between passes on one VM, within hours (a median 1.22-1.70 times pass 18's seconds per training step in the five passes compared with it, 21-25), "
