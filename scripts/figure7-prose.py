@@ -114,7 +114,7 @@ if args.log:
     steps = [sum(int(s) for s in re.findall(r'\((\d+) steps\)', l)) for l in lines]
     WALL = int(re.search(r'interrupted after (\d+) s', log).group(1))
     cs = int(sum(secs)); per = round(cs / nl)
-    ms = sorted(1000 * s / t for s, t in zip(secs, steps)); msmed = st.median(ms)
+    ms = sorted(1000 * s / t for s, t in zip(secs, steps)); msmed = r(st.median(ms), 0)
     lo_l = lines[secs.index(min(secs))]; hi_l = lines[secs.index(max(secs))]
     pl = perf.split('\n'); i = [k for k, l in enumerate(pl) if f'run {last - 1} of all 15 cells ({OLDN} in all' in l]; assert len(i) == 1
     lo_n, lo_p = cellof(lo_l); hi_n, hi_p = cellof(hi_l)
@@ -127,9 +127,9 @@ if args.log:
            + (f"| {WALL} s, 2 at a time; the pass summed to {cs} core-seconds, {per} per run (" if whole else
               f"| {WALL} s, 2 at a time; these {W(nl)} runs summed to {cs} core-seconds, {per} per run, not a whole pass's figure (")
            + f"{int(min(secs))} s at n = {lo_n}{'' if lo_n == '2' else ', p = ' + lo_p} to {int(max(secs))} s at n = {hi_n}, p = {hi_p}; {early}; "
-           f"a median {r(msmed, 0)} ms per training step of either method over the {W(nl) if not whole else 15} cells, {r(ms[0], 0)}-{r(ms[-1], 0)}) | nothing but editors |")
+           f"a median {msmed} ms per training step of either method over the {W(nl) if not whole else 15} cells, {r(ms[0], 0)}-{r(ms[-1], 0)}) | nothing but editors |")
     pl.insert(i[0] + 1, row); perf = '\n'.join(pl)
-    print(f'pass of run {last}: {WALL} s wall, {cs} core-seconds, {per} per run, median {r(msmed, 0)} ms per step')
+    print(f'pass of run {last}: {WALL} s wall, {cs} core-seconds, {per} per run, median {msmed} ms per step')
 # per-run cost of the full passes on the AMD EPYCs from 2026-12-24: runs 8-26 as their rows tell
 # them (several formats), later passes from the rows this script writes
 PASSES = [269, 309, 306, 337, 326, 346, 266, 329, 328, 356, 324, 337, 379, 525, 449, 414, 391, 605, 464]
